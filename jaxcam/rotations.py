@@ -1,0 +1,78 @@
+"""Rotation helpers in MuJoCo's conventions, written down once.
+
+* Quaternions are (w, x, y, z), unit norm, Hamilton product, as in MuJoCo's
+  ``qpos`` of a free joint and ``xquat``.
+* Rotation matrices map body-frame vectors to the world frame
+  (``x_world = R @ x_body``), as MuJoCo's ``xmat`` reshaped to (3, 3).
+* ``so3_log`` returns the rotation vector (axis times angle), the
+  SO(3) logarithm used by the IK orientation residuals.
+"""
+
+from __future__ import annotations
+
+import jax.numpy as jnp
+
+
+def skew(v: jnp.ndarray) -> jnp.ndarray:
+    """(3,) -> (3, 3) matrix with ``skew(a) @ b == cross(a, b)``."""
+    x, y, z = v[0], v[1], v[2]
+    zero = jnp.zeros_like(x)
+    return jnp.array([[zero, -z, y], [z, zero, -x], [-y, x, zero]])
+
+
+def quat_to_mat(q: jnp.ndarray) -> jnp.ndarray:
+    """Unit quaternion (w, x, y, z) -> rotation matrix (3, 3)."""
+    w, x, y, z = q[0], q[1], q[2], q[3]
+    return jnp.array(
+        [
+            [1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
+            [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
+            [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)],
+        ]
+    )
+
+
+def quat_mul(a: jnp.ndarray, b: jnp.ndarray) -> jnp.ndarray:
+    """Hamilton product a * b of (w, x, y, z) quaternions."""
+    aw, ax, ay, az = a[0], a[1], a[2], a[3]
+    bw, bx, by, bz = b[0], b[1], b[2], b[3]
+    return jnp.array(
+        [
+            aw * bw - ax * bx - ay * by - az * bz,
+            aw * bx + ax * bw + ay * bz - az * by,
+            aw * by - ax * bz + ay * bw + az * bx,
+            aw * bz + ax * by - ay * bx + az * bw,
+        ]
+    )
+
+
+def axis_angle_to_mat(axis: jnp.ndarray, angle: jnp.ndarray) -> jnp.ndarray:
+    """Rodrigues' formula for a unit axis (3,) and an angle (rad)."""
+    k = skew(axis)
+    return jnp.eye(3) + jnp.sin(angle) * k + (1.0 - jnp.cos(angle)) * (k @ k)
+
+
+def quat_integrate(q: jnp.ndarray, omega_body: jnp.ndarray, dt) -> jnp.ndarray:
+    """q * exp(omega_body dt / 2): MuJoCo's free-joint quaternion update."""
+    theta = jnp.linalg.norm(omega_body) * dt
+    half = 0.5 * theta
+    # sin(half)/theta * dt, safe at theta = 0
+    safe = jnp.where(theta > 1e-12, theta, 1.0)
+    scale = jnp.where(theta > 1e-12, jnp.sin(half) / safe * dt, 0.5 * dt)
+    dq = jnp.concatenate([jnp.cos(half)[None], scale * omega_body])
+    return quat_mul(q, dq)
+
+
+def so3_log(R: jnp.ndarray) -> jnp.ndarray:
+    """Rotation vector of R (3, 3): axis * angle with angle in [0, pi).
+
+    Smooth at the identity (first-order series); accurate away from pi,
+    which is where IK residuals live.
+    """
+    cos_t = jnp.clip(0.5 * (jnp.trace(R) - 1.0), -1.0, 1.0)
+    theta = jnp.arccos(cos_t)
+    w = 0.5 * jnp.array([R[2, 1] - R[1, 2], R[0, 2] - R[2, 0], R[1, 0] - R[0, 1]])
+    small = theta < 1e-6
+    safe = jnp.where(small, 1.0, theta)
+    factor = jnp.where(small, 1.0 + theta**2 / 6.0, safe / jnp.sin(safe))
+    return factor * w

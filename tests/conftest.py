@@ -1,0 +1,33 @@
+import jax
+import numpy as np
+import pytest
+
+import jaxcam
+
+jax.config.update("jax_enable_x64", True)
+
+
+@pytest.fixture(scope="session")
+def talos():
+    return jaxcam.load_robot("talos")
+
+
+@pytest.fixture(scope="session")
+def g1():
+    return jaxcam.load_robot("g1")
+
+
+@pytest.fixture(scope="session", params=["talos", "g1"])
+def robot(request):
+    return request.getfixturevalue(request.param)
+
+
+def random_state(robot, rng, spread=0.4):
+    """A random (qpos, qvel): base anywhere, tilted; joints around nominal."""
+    q = robot.q_nominal.copy()
+    q[:3] = rng.uniform(-2.0, 2.0, 3)
+    quat = rng.normal(size=4)
+    q[3:7] = quat / np.linalg.norm(quat)
+    q[7:] += rng.normal(0.0, spread, robot.nq - 7)
+    v = rng.normal(0.0, 1.0, robot.nv)
+    return q, v
