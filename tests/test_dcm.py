@@ -1,0 +1,216 @@
+"""3D-DCM closed form against numerical ODE integration, eq. (7), gradients, batching."""
+
+import dataclasses
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+from jax.test_util import check_grads
+
+from jaxcam import dcm as D
+from jaxcam import gait as G
+
+ST = G.GaitStructure(n_steps=4, n_ss=20, n_ds=4, n_settle=10)
+
+
+def _params(**kw):
+    base = dict(step_length=0.2, t_ss=0.7, t_ds=0.2, t_settle=0.8, com_height=0.82, heel_toe=0.03,
+                step_height=[0.0, 0.05, 0.05, -0.03], turn=[0.0, 0.1, 0.1, 0.0], lateral_offset=0.01)
+    base.update(kw)
+    return G.make_params(ST, **base)
+
+
+def _vrp(plan, t):
+    t_w, V = np.asarray(plan.t), np.asarray(plan.V)
+    return np.stack([np.interp(t, t_w, V[:, k]) for k in range(3)], axis=-1)
+
+
+def test_closed_form_matches_rk4_integration():
+    """DCM integrated backward from its terminal condition (stable direction),
+    the CoM forward from x_0 with (4), RK4 at 0.1 ms: error <= 1e-7 m."""
+    p = _params()
+    plan = D.plan_dcm(p, ST)
+    b = float(plan.b)
+    h = 1e-4
+    t_end = float(plan.t[-1])
+    n = int(round(t_end / h))
+    assert abs(n * h - t_end) < 1e-9  # waypoint times lie on the grid
+    # VRP on a quarter-step grid: the stages of a backward RK4 at h / 2
+    fine = np.linspace(0.0, t_end, 4 * n + 1)
+    V = _vrp(plan, fine)
+    grid = fine[::2]  # half steps: what the forward CoM RK4 at h needs of xi
+    f = lambda x, v: (x - v) / b  # noqa: E731
+    # xi_dot = (xi - v) / b, integrated backward (its stable direction) from xi(T) = V(T)
+    hh = h / 2
+    xi = np.zeros((2 * n + 1, 3))
+    xi[-1] = V[-1]
+    for k in range(2 * n, 0, -1):
+        y, j = xi[k], 2 * k
+        k1 = f(y, V[j])
+        k2 = f(y - hh / 2 * k1, V[j - 1])
+        k3 = f(y - hh / 2 * k2, V[j - 1])
+        k4 = f(y - hh * k3, V[j - 2])
+        xi[k - 1] = y - hh / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+    # x_dot = -(x - xi) / b, forward from x_0, RK4 at h
+    x = np.zeros((n + 1, 3))
+    x[0] = np.asarray(plan.X[0])
+    g = lambda x_, xi_: -(x_ - xi_) / b  # noqa: E731
+    for k in range(n):
+        y = x[k]
+        k1 = g(y, xi[2 * k])
+        k2 = g(y + h / 2 * k1, xi[2 * k + 1])
+        k3 = g(y + h / 2 * k2, xi[2 * k + 1])
+        k4 = g(y + h * k3, xi[2 * k + 2])
+        x[k + 1] = y + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+    dense = D.evaluate(plan, jnp.asarray(grid[::2]))
+    assert np.abs(np.asarray(dense.xi) - xi[::2]).max() <= 1e-7
+    assert np.abs(np.asarray(dense.x) - x).max() <= 1e-7
+    # the waypoint matrices (11) reproduce the dense solution at the waypoints
+    idx = np.rint(np.asarray(plan.t) / h).astype(int)
+    assert np.abs(np.asarray(plan.X) - x[idx]).max() <= 1e-7
+    assert np.abs(np.asarray(plan.Xi) - xi[2 * idx]).max() <= 1e-7
+
+
+def test_terminal_and_initial_conditions():
+    plan = D.plan_dcm(_params(), ST)
+    np.testing.assert_allclose(plan.Xi[-1], plan.V[-1], atol=1e-15)  # DCM at rest at the end
+    np.testing.assert_allclose(plan.Xd[0], 0.0, atol=1e-15)  # CoM at rest at the start
+    # the final CoP is the middle of the last two footholds
+    np.testing.assert_allclose(plan.P[-1], 0.5 * (plan.feet[-1] + plan.feet[-2]), atol=1e-15)
+
+
+def test_continuity_across_waypoints():
+    plan = D.plan_dcm(_params(), ST)
+    tw = np.asarray(plan.t)[1:-1]
+    eps = 1e-9
+    lo = D.evaluate(plan, jnp.asarray(tw - eps))
+    hi = D.evaluate(plan, jnp.asarray(tw + eps))
+    for name in ("x", "xd", "xdd", "xi"):
+        jump = np.abs(np.asarray(getattr(hi, name)) - np.asarray(getattr(lo, name))).max()
+        assert jump < 1e-6, f"{name} jumps by {jump}"
+    at = D.evaluate(plan, plan.t)
+    np.testing.assert_allclose(at.x, plan.X, atol=1e-12)
+    np.testing.assert_allclose(at.xi, plan.Xi, atol=1e-12)
+    np.testing.assert_allclose(at.xd, plan.Xd, atol=1e-12)
+    np.testing.assert_allclose(at.xdd, plan.Xdd, atol=1e-10)
+
+
+def test_matrix_form_reproduces_segment_recursion():
+    """(11) against a direct per-segment recursion with the exponentials written out."""
+    p = _params()
+    plan = D.plan_dcm(p, ST)
+    t, V, b = np.asarray(plan.t), np.asarray(plan.V), float(plan.b)
+    xi = np.zeros_like(V)
+    xi[-1] = V[-1]
+    for i in range(len(t) - 2, -1, -1):
+        T = t[i + 1] - t[i]
+        s = (V[i + 1] - V[i]) / T
+        xi[i] = V[i] + b * s + np.exp(-T / b) * (xi[i + 1] - V[i + 1] - b * s)
+    x = np.zeros_like(V)
+    x[0] = xi[0]
+    for i in range(len(t) - 1):
+        T = t[i + 1] - t[i]
+        s = (V[i + 1] - V[i]) / T
+        a = xi[i + 1] - V[i + 1] - b * s
+        beta = x[i] - V[i] - a / 2 * np.exp(-T / b)
+        x[i + 1] = V[i + 1] + a / 2 + beta * np.exp(-T / b)
+    np.testing.assert_allclose(plan.Xi, xi, atol=1e-12)
+    np.testing.assert_allclose(plan.X, x, atol=1e-12)
+
+
+def test_zero_double_support_is_a_limit():
+    p0 = _params(t_ds=0.0)
+    p1 = _params(t_ds=1e-7)
+    a, b = D.plan_dcm(p0, ST), D.plan_dcm(p1, ST)
+    assert np.all(np.isfinite(np.asarray(a.X)))
+    np.testing.assert_allclose(a.X, b.X, atol=1e-6)
+
+
+def test_eq7_both_ways():
+    """From a CoM state and a CAM rate, the eCMP of (10) yields through (5)
+    and (6) exactly the desired CoP."""
+    rng = np.random.default_rng(0)
+    m, b = 90.0, np.sqrt(0.82 / 9.81)
+    for _ in range(20):
+        x = rng.uniform([-0.3, -0.3, 0.6], [0.3, 0.3, 1.0], (1, 3))
+        p_xy = rng.uniform(-0.1, 0.1, (1, 2))
+        e_z = rng.uniform(-0.05, 0.05, (1,))
+        ldot = rng.normal(0, 20.0, (1, 3))
+        de = D.ecmp_offset(jnp.asarray(e_z), jnp.asarray(x), jnp.asarray(p_xy), jnp.asarray(ldot[:, :2]), b, m)
+        e = np.concatenate([p_xy + np.asarray(de), e_z[:, None]], axis=1)
+        f = D.contact_force(x, e, b, m)
+        p_back = D.cop_from_wrench(jnp.asarray(x), jnp.asarray(f), jnp.asarray(ldot))
+        np.testing.assert_allclose(p_back, p_xy, atol=1e-12)
+
+
+def test_gradients_match_finite_differences():
+    base = _params()
+
+    def scalar(t_ss, L):
+        p = dataclasses.replace(base, t_ss=t_ss, step_length=jnp.full(ST.n_steps, 1.0) * L)
+        plan = D.plan_dcm(p, ST)
+        dense = D.evaluate(plan, jnp.linspace(0.0, 5.0, 101))
+        return jnp.sum(plan.X[:, :2] ** 2) + jnp.sum(dense.xd**2) + jnp.sum(plan.Xdd[:, 1] ** 2)
+
+    check_grads(scalar, (jnp.asarray(0.7), jnp.asarray(0.2)), order=1, modes=["fwd", "rev"], atol=1e-5, rtol=1e-5)
+
+
+def test_vmap_equals_loop_and_no_recompile():
+    traces = []
+
+    def f(p):
+        traces.append(1)
+        return D.plan_dcm(p, ST)
+
+    ps = [_params(step_length=L, t_ss=T) for L, T in [(0.1, 0.6), (0.2, 0.7), (0.3, 0.9)]]
+    batch = jax.tree.map(lambda *a: jnp.stack(a), *ps)
+    fb = jax.jit(jax.vmap(f))
+    out = fb(batch)
+    for i, p in enumerate(ps):
+        single = D.plan_dcm(p, ST)
+        for a, b in zip(jax.tree.leaves(out), jax.tree.leaves(single)):
+            np.testing.assert_allclose(a[i], b, rtol=0, atol=1e-13)
+    n = len(traces)
+    batch2 = jax.tree.map(lambda a: a * 1.01, batch)
+    fb(batch2)
+    assert len(traces) == n
+
+
+@pytest.mark.parametrize(
+    "kw, msg",
+    [
+        (dict(t_ss=0.0), "t_ss: 0.0 is outside the allowed range (0.0, 10.0]"),
+        (dict(t_ds=-0.1), "t_ds: -0.1 is outside the allowed range [0.0, 10.0]"),
+        (dict(step_length=float("nan")), "step_length: nan must be finite"),
+        (dict(com_height=-1.0), "com_height"),
+        (dict(step_length=[0.1, 0.2]), "step_length: needs a number or 4 numbers"),
+        (dict(bogus=1.0), "bogus: unknown gait parameter"),
+    ],
+)
+def test_bad_parameters_are_refused(kw, msg):
+    with pytest.raises(ValueError) as e:
+        G.make_params(ST, **kw)
+    assert msg in str(e.value)
+
+
+def test_structure_checks():
+    with pytest.raises(ValueError, match="n_steps: 0 must be an integer >= 1"):
+        G.GaitStructure(n_steps=0)
+
+
+def test_footsteps_and_support():
+    st = G.GaitStructure(n_steps=3)
+    p = G.make_params(st, step_length=0.3, step_width=0.2, step_height=0.1, turn=0.0)
+    fs = G.footsteps(p, st)
+    np.testing.assert_allclose(fs.pos[:, 0], [0, 0, 0.3, 0.6, 0.9], atol=1e-15)
+    np.testing.assert_allclose(fs.pos[:, 1], [-0.1, 0.1, -0.1, 0.1, -0.1], atol=1e-15)
+    np.testing.assert_allclose(fs.pos[:, 2], [0, 0, 0.1, 0.2, 0.3], atol=1e-15)
+    sup = G.support_of_segments(st)
+    assert sup.shape == (st.n_waypoints - 1,)
+    assert set(sup.tolist()) == {G.SUPPORT_DOUBLE, G.SUPPORT_LEFT, G.SUPPORT_RIGHT}
+    # in single support the CoP is on the stance foot
+    P = np.asarray(G.cop_waypoints(p, st))
+    first_ss = np.nonzero(sup == G.SUPPORT_LEFT)[0]
+    first_ss = first_ss[: np.argmax(np.diff(first_ss) > 1) + 1]  # the first single support only
+    np.testing.assert_allclose(P[first_ss, :2], np.tile(np.asarray(fs.pos[1, :2]), (len(first_ss), 1)), atol=1e-15)
