@@ -303,3 +303,23 @@ def cop_waypoints(p: GaitParams, st: GaitStructure, fs: Footsteps | None = None)
             a, b = toe(n - 1), mid_end
         pts.append(a[None] + s * (b - a)[None])
     return jnp.concatenate(pts)
+
+
+def cam_waypoints(st: GaitStructure, values=None) -> tuple[jax.Array, jax.Array]:
+    """Desired CAM L_c^d and its rate at the waypoints (Sec. III): zero by default.
+
+    ``values`` may be a user's (n_w, 3) CAM (kg m^2/s) or a pair (L, L_dot)
+    of such arrays.
+    """
+    n = st.n_waypoints
+    if values is None:
+        z = jnp.zeros((n, 3))
+        return z, z
+    L, Ld = values if isinstance(values, tuple) else (values, None)
+    L = jnp.asarray(L, dtype=jnp.float64)
+    if L.shape != (n, 3):
+        raise ValueError(f"cam: needs shape ({n}, 3) (one row per waypoint), got {L.shape}")
+    Ld = jnp.zeros_like(L) if Ld is None else jnp.asarray(Ld, dtype=jnp.float64)
+    if Ld.shape != (n, 3):
+        raise ValueError(f"cam_rate: needs shape ({n}, 3), got {Ld.shape}")
+    return L, Ld

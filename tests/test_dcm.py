@@ -214,3 +214,15 @@ def test_footsteps_and_support():
     first_ss = np.nonzero(sup == G.SUPPORT_LEFT)[0]
     first_ss = first_ss[: np.argmax(np.diff(first_ss) > 1) + 1]  # the first single support only
     np.testing.assert_allclose(P[first_ss, :2], np.tile(np.asarray(fs.pos[1, :2]), (len(first_ss), 1)), atol=1e-15)
+
+
+def test_cli_dcm_writes_plan_and_plot(tmp_path):
+    from jaxcam.cli import main
+
+    out = tmp_path / "dcm"
+    assert main(["dcm", "configs/gaits/paper_flat_walk.yaml", "--out", str(out), "--set", "n_steps=2"]) == 0
+    z = np.load(out / "dcm_plan.npz")
+    assert z["com_ref"].shape == (z["t"].shape[0], 3)
+    np.testing.assert_allclose(np.diff(z["t"]), 1e-3, atol=1e-12)
+    assert (out / "dcm_plan.png").stat().st_size > 0
+    assert main(["dcm", "configs/gaits/paper_flat_walk.yaml", "--out", str(out), "--set", "t_ds=-1"]) == 2
