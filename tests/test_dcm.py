@@ -142,6 +142,12 @@ def test_eq7_both_ways():
         f = D.contact_force(x, e, b, m)
         p_back = D.cop_from_wrench(jnp.asarray(x), jnp.asarray(f), jnp.asarray(ldot))
         np.testing.assert_allclose(p_back, p_xy, atol=1e-12)
+        # and the other way: any eCMP gives, through (5) and (6), a CoP whose
+        # offset (10) leads back to that eCMP
+        e2 = np.concatenate([rng.uniform(-0.1, 0.1, (1, 2)), e_z[:, None]], axis=1)
+        p2 = np.asarray(D.cop_from_wrench(jnp.asarray(x), jnp.asarray(D.contact_force(x, e2, b, m)), jnp.asarray(ldot)))
+        de2 = D.ecmp_offset(jnp.asarray(e_z), jnp.asarray(x), jnp.asarray(p2), jnp.asarray(ldot[:, :2]), b, m)
+        np.testing.assert_allclose(p2 + np.asarray(de2), e2[:, :2], atol=1e-12)
 
 
 def test_gradients_match_finite_differences():
