@@ -39,7 +39,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from jaxcam.gait import GaitParams, GaitStructure, cop_waypoints, footsteps, support_of_segments, waypoint_times
+from jaxcam.gait import GaitParams, GaitStructure, cop_waypoints, footsteps, waypoint_times
 
 
 def _phi(u):
@@ -175,11 +175,6 @@ def evaluate(plan: DCMPlan, tq: jax.Array) -> DenseCoM:
     xd = (xi - x) / b  # (4)
     xdd = (x - v) / b**2  # from (3)-(5)
     return DenseCoM(x, xd, xdd, xi, v)
-
-
-def support_codes(st: GaitStructure) -> np.ndarray:
-    """(n_w - 1,) support of each segment (0 double, 1 left, 2 right, 3 flight)."""
-    return support_of_segments(st)
 
 
 def dense_times(p: GaitParams, st: GaitStructure, rate_hz: float = 1000.0) -> np.ndarray:

@@ -227,7 +227,7 @@ class Frames(NamedTuple):
 
 
 @functools.lru_cache(maxsize=64)
-def _fk_plan(body_parent, body_jnt, jnt_type, jnt_qposadr, jnt_dofadr, nv):
+def _fk_plan(body_parent, body_jnt, jnt_type, jnt_qposadr):
     """Static plan of the level-by-level tree walk (parse-time NumPy).
 
     Bodies are grouped by depth; each level is one batched composition with
@@ -255,8 +255,7 @@ def _fk_plan(body_parent, body_jnt, jnt_type, jnt_qposadr, jnt_dofadr, nv):
     jt = np.array([jnt_type[j] if j >= 0 else -1 for j in bj])
     qadr = np.array([jnt_qposadr[j] if j >= 0 else 0 for j in bj])
     free_bodies = tuple(int(b) for b in np.nonzero(jt == FREE)[0])
-    # per dof: body, and for the free joint which axis
-    return order, pos_in_order, levels, bj, jt, qadr, free_bodies
+    return pos_in_order, levels, bj, jt, qadr, free_bodies
 
 
 def forward_kinematics(tree: KinTree, qpos: jax.Array) -> Frames:
@@ -268,8 +267,8 @@ def forward_kinematics(tree: KinTree, qpos: jax.Array) -> Frames:
     joint sets x = qpos[0:3], R = R(qpos[3:7] / |qpos[3:7]|). World poses then
     compose level by level: R = R_parent R_loc, x = x_parent + R_parent x_loc.
     """
-    order, pos_in_order, levels, bj, jt, qadr, free_bodies = _fk_plan(
-        tree.body_parent, tree.body_jnt, tree.jnt_type, tree.jnt_qposadr, tree.jnt_dofadr, tree.nv
+    pos_in_order, levels, bj, jt, qadr, free_bodies = _fk_plan(
+        tree.body_parent, tree.body_jnt, tree.jnt_type, tree.jnt_qposadr
     )
     dt = qpos.dtype
     safe_j = np.where(bj >= 0, bj, 0)

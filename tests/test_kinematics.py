@@ -6,7 +6,6 @@ import jax
 import jax.numpy as jnp
 import mujoco
 import numpy as np
-import pytest
 
 from conftest import random_state
 from jaxcam import centroidal as C

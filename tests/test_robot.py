@@ -1,7 +1,6 @@
 """The robot loader: built-in robots, user YAMLs, and clear refusals."""
 
 import copy
-from pathlib import Path
 
 import mujoco
 import numpy as np
