@@ -73,7 +73,7 @@ def _cmd_dcm(args) -> int:
     dense = D.evaluate(plan, jnp.asarray(t))
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
-    seg = np.clip(np.searchsorted(np.asarray(plan.t), t, side="right") - 1, 0, len(plan.t) - 2)
+    seg = np.asarray(D.segment_index(plan.t, jnp.asarray(t)))
     np.savez(
         out / "dcm_plan.npz",
         waypoint_t=np.asarray(plan.t), cop_waypoints=np.asarray(plan.P), ecmp_waypoints=np.asarray(plan.E),

@@ -145,6 +145,11 @@ def plan_dcm(p: GaitParams, st: GaitStructure, delta_e_xy: jax.Array | None = No
     return DCMPlan(t, P, E, V, Xi, X, Xd, Xdd, b, fs.pos, fs.yaw)
 
 
+def segment_index(t: jax.Array, tq: jax.Array) -> jax.Array:
+    """Index i of the waypoint segment [t_i, t_{i+1}) holding each query time."""
+    return jnp.clip(jnp.searchsorted(t, tq, side="right") - 1, 0, t.shape[0] - 2)
+
+
 class DenseCoM(NamedTuple):
     x: jax.Array  # (N, 3)
     xd: jax.Array
@@ -160,7 +165,7 @@ def evaluate(plan: DCMPlan, tq: jax.Array) -> DenseCoM:
     """
     t, V, Xi, X, b = plan.t, plan.V, plan.Xi, plan.X, plan.b
     tq = jnp.clip(tq, t[0], t[-1])
-    i = jnp.clip(jnp.searchsorted(t, tq, side="right") - 1, 0, t.shape[0] - 2)
+    i = segment_index(t, tq)
     T = (t[i + 1] - t[i])[:, None]
     tau = (tq - t[i])[:, None]
     Tsafe = jnp.where(T > 0, T, 1.0)
