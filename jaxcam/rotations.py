@@ -76,3 +76,19 @@ def so3_log(R: jnp.ndarray) -> jnp.ndarray:
     safe = jnp.where(small, 1.0, theta)
     factor = jnp.where(small, 1.0 + theta**2 / 6.0, safe / jnp.sin(safe))
     return factor * w
+
+
+def so3_left_jacobian_inv(phi: jnp.ndarray) -> jnp.ndarray:
+    """J_l(phi)^-1: d log(exp(w^) R) / dw at log(R) = phi.
+
+    I - 1/2 phi^ + (1/theta^2 - (1 + cos theta) / (2 theta sin theta)) phi^2
+    (series 1/12 + theta^2/720 near 0). Used to make the world-frame
+    orientation residual log(R R_target') exact in Gauss-Newton.
+    """
+    theta2 = jnp.dot(phi, phi)
+    small = theta2 < 1e-8
+    t2 = jnp.where(small, 1.0, theta2)
+    t = jnp.sqrt(t2)
+    coef = jnp.where(small, 1.0 / 12.0 + theta2 / 720.0, 1.0 / t2 - (1.0 + jnp.cos(t)) / (2.0 * t * jnp.sin(t)))
+    K = skew(phi)
+    return jnp.eye(3, dtype=phi.dtype) - 0.5 * K + coef * (K @ K)

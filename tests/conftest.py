@@ -31,3 +31,11 @@ def random_state(robot, rng, spread=0.4):
     q[7:] += rng.normal(0.0, spread, robot.nq - 7)
     v = rng.normal(0.0, 1.0, robot.nv)
     return q, v
+
+
+def pytest_configure(config):
+    # tests/oracles is importable as `oracles` (test-only references)
+    import sys
+    from pathlib import Path
+
+    sys.path.insert(0, str(Path(__file__).parent))

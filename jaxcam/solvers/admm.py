@@ -1,0 +1,520 @@
+"""OSQP-style ADMM for small dense convex QPs, with implicit differentiation.
+
+    minimize 1/2 x'Px + q'x   subject to   l <= A x <= u        (equalities: l = u)
+
+This is the algorithm of OSQP (Stellato et al., Math. Prog. Comp. 2020; cited
+below as [OSQP eq. n] / [OSQP Alg. 1]) for dense problems of the swing-leg
+size (tens of variables, hundreds to a thousand rows): Ruiz equilibration,
+the reduced KKT matrix P + sigma I + A' diag(rho) A factored once by
+Cholesky, over-relaxation alpha, optional adaptive rho with refactorisation,
+termination on unscaled primal and dual residuals, and primal and dual
+infeasibility certificates.
+
+Shape of the code (in the manner of jaxopt): the problem :class:`QP` and the
+numeric :class:`ADMMSettings` are pytrees of traced arrays (a new tolerance or
+rho never recompiles, and both can be batched); the static options live on
+the frozen :class:`ADMM` solver (how often residuals are checked, how many
+scaling sweeps, adaptive rho on or off, how to differentiate). ``ADMM.run``
+is a single-problem function: ``jax.vmap`` or ``jax.lax.map`` it over a batch.
+Nothing raises under jit: every problem gets a :class:`Status` code and its
+iteration count. Under ``vmap`` the while loop runs until the slowest member
+of the batch is done (finished members are frozen, not recomputed in value,
+but they pay for the iterations): batch problems of similar difficulty.
+
+Differentiation (``ADMM(diff=...)``):
+  * ``"implicit"`` (default): a custom VJP through the KKT conditions of the
+    converged active set, :func:`active_set_optimality`; the same function
+    is what the tests check at the solution.
+  * ``"unroll"``: exactly ``unroll_iters`` ADMM steps in a ``lax.scan`` that
+    JAX differentiates step by step (no tolerance test).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import enum
+import functools
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+from jax.scipy.linalg import cho_factor, cho_solve
+
+
+class Status(enum.IntEnum):
+    """Per-problem outcome; stored as int32 in :class:`QPSolution`."""
+
+    RUNNING = 0
+    SOLVED = 1
+    MAX_ITER = 2  # not converged within max_iter
+    PRIMAL_INFEASIBLE = 3
+    DUAL_INFEASIBLE = 4
+    NUMERICAL_ERROR = 5  # a NaN or inf appeared in the iterates
+
+
+class QP(NamedTuple):
+    """A dense QP. ``P`` (n, n) symmetric PSD, ``q`` (n,), ``A`` (m, n),
+    ``l``, ``u`` (m,), entries of l / u may be -inf / +inf."""
+
+    P: jax.Array
+    q: jax.Array
+    A: jax.Array
+    l: jax.Array
+    u: jax.Array
+
+
+class ADMMSettings(NamedTuple):
+    """Numeric settings, all traced (batchable, never recompile)."""
+
+    rho: float = 0.01  # x rho_eq_scale on equality rows; 0.01 measured best in bench_qp.py
+    sigma: float = 1e-6  # proximal term on x
+    alpha: float = 1.6  # over-relaxation [OSQP eq. 20]
+    eps_abs: float = 1e-5
+    eps_rel: float = 1e-5
+    eps_pinf: float = 1e-6  # primal infeasibility certificate tolerance
+    eps_dinf: float = 1e-6  # dual infeasibility certificate tolerance
+    max_iter: int = 4000
+    rho_eq_scale: float = 1e3
+    rho_min: float = 1e-6  # rho on free rows (l = -inf, u = +inf)
+    adaptive_rho_tolerance: float = 5.0  # refactor when rho moves by this factor
+
+
+class QPSolution(NamedTuple):
+    """Unscaled primal x (n,), constraint values z = A x (m,), duals y (m,)
+    (y > 0: upper bound active, y < 0: lower), the active set (int8 per row:
+    +1 on the upper bound, -1 on the lower, 0 strictly inside; equalities +1),
+    status, iteration count and the unscaled infinity-norm residuals at exit."""
+
+    x: jax.Array
+    z: jax.Array
+    y: jax.Array
+    active: jax.Array
+    status: jax.Array
+    iterations: jax.Array
+    prim_res: jax.Array
+    dual_res: jax.Array
+
+
+class Scaling(NamedTuple):
+    """Ruiz equilibration: P_s = c D P D, q_s = c D q, A_s = E A D,
+    l_s = E l, u_s = E u; x = D x_s, z = z_s / E, y = E y_s / c."""
+
+    D: jax.Array
+    E: jax.Array
+    c: jax.Array
+
+
+class ADMMState(NamedTuple):
+    """Iterates in the scaled space plus what the checks need."""
+
+    x: jax.Array
+    z: jax.Array
+    y: jax.Array
+    dx: jax.Array  # last step's x change (dual infeasibility certificate)
+    dy: jax.Array  # last step's y change (primal infeasibility certificate)
+    rho: jax.Array  # scalar (per-row factors are folded into the scaling)
+    K_inv: jax.Array  # (P + sigma I + rho A'A)^-1, A row-scaled
+    iterations: jax.Array
+    status: jax.Array
+    prim_res: jax.Array
+    dual_res: jax.Array
+
+
+_BOUND_CLIP = 1e4  # scaling factors stay within [1/1e4, 1e4], as OSQP
+
+
+def ruiz_equilibrate(qp: QP, sweeps: int) -> tuple[QP, Scaling]:
+    """Modified Ruiz equilibration of the KKT matrix [P A'; A 0] [OSQP Sec. 5.1].
+
+    Each sweep divides columns and rows by the square root of their infinity
+    norms, then scales the cost by c so that the mean column norm of P (or
+    |q|_inf) is one.
+    """
+    n, m = qp.q.shape[0], qp.l.shape[0]
+
+    def _safe(v):
+        v = jnp.where(v < 1e-4, 1.0, v)
+        return jnp.clip(v, 1.0 / _BOUND_CLIP, _BOUND_CLIP)
+
+    def sweep(_, carry):
+        P, q, A, D, E, c = carry
+        col = jnp.maximum(jnp.max(jnp.abs(P), axis=0), jnp.max(jnp.abs(A), axis=0, initial=0.0))
+        row = jnp.max(jnp.abs(A), axis=1, initial=0.0)
+        d = 1.0 / jnp.sqrt(_safe(col))
+        e = 1.0 / jnp.sqrt(_safe(row))
+        P = d[:, None] * P * d[None, :]
+        A = e[:, None] * A * d[None, :]
+        q = d * q
+        gamma = 1.0 / _safe(jnp.maximum(jnp.mean(jnp.max(jnp.abs(P), axis=0)), jnp.max(jnp.abs(q))))
+        return P * gamma, q * gamma, A, D * d, E * e, c * gamma
+
+    init = (qp.P, qp.q, qp.A, jnp.ones(n, qp.q.dtype), jnp.ones(m, qp.q.dtype), jnp.ones((), qp.q.dtype))
+    P, q, A, D, E, c = jax.lax.fori_loop(0, sweeps, sweep, init)
+    return QP(P, q, A, _scale_bound(E, qp.l), _scale_bound(E, qp.u)), Scaling(D, E, c)
+
+
+def _scale_bound(E, b):
+    """E * b with infinite entries kept infinite and out of the derivative
+    (a bare E * inf would send inf * 0 = NaN into every cotangent)."""
+    finite = jnp.isfinite(b)
+    return jnp.where(finite, E * jnp.where(finite, b, 0.0), b)
+
+
+def _fold_row_rho(qp_s: QP, sc: Scaling, s: ADMMSettings) -> tuple[QP, Scaling]:
+    """Per-row rho (x rho_eq_scale on equalities, rho_min on free rows
+    [OSQP Sec. 5.2]) folded into the row scaling.
+
+    ADMM with rho_i = rho w_i^2 on the rows of A is the same iteration as ADMM
+    with the scalar rho on the rows w_i A_i (z and the bounds times w_i, y
+    over w_i): folding w into E leaves one scalar rho in the loop, which
+    runs a third faster on CPU than a per-row rho vector.
+    """
+    ref = jax.lax.stop_gradient(qp_s)
+    eq = ref.u - ref.l < 1e-10 * (1.0 + jnp.abs(ref.u))
+    free = jnp.isinf(ref.l) & jnp.isinf(ref.u)
+    w2 = jnp.where(eq, s.rho_eq_scale, jnp.where(free, s.rho_min / s.rho, 1.0))
+    w = jax.lax.stop_gradient(jnp.sqrt(w2))
+    qp_w = QP(qp_s.P, qp_s.q, w[:, None] * qp_s.A, _scale_bound(w, qp_s.l), _scale_bound(w, qp_s.u))
+    return qp_w, sc._replace(E=sc.E * w)
+
+
+def _factor(qp: QP, rho, sigma) -> jax.Array:
+    """K^-1 for K = P + sigma I + rho A'A, from its Cholesky factor.
+
+    Stored as the explicit (symmetric) inverse: for n ~ 50 one n x n matvec
+    per iteration is ~30 % faster than two triangular solves on CPU, and its
+    error (cond(K) eps, K equilibrated by Ruiz) stays far below the
+    tolerances (the 1e-9 tests check it).
+    """
+    n = qp.q.shape[0]
+    K = qp.P + sigma * jnp.eye(n, dtype=qp.P.dtype) + rho * (qp.A.T @ qp.A)
+    K_inv = cho_solve(cho_factor(K, lower=True), jnp.eye(n, dtype=K.dtype))
+    return 0.5 * (K_inv + K_inv.T)
+
+
+def _admm_step(qp: QP, s: ADMMSettings, K_inv, rho, x, z, y):
+    """One ADMM iteration in the reduced form of [OSQP Alg. 1, lines 3-6]."""
+    rhs = s.sigma * x - qp.q + (rho * z - y) @ qp.A  # v @ A: faster than A.T @ v on CPU
+    x_t = K_inv @ rhs  # line 3 (x tilde; nu eliminated)
+    z_t = qp.A @ x_t  # line 4
+    x_new = s.alpha * x_t + (1.0 - s.alpha) * x  # line 5
+    z_relax = s.alpha * z_t + (1.0 - s.alpha) * z
+    z_new = jnp.clip(z_relax + y / rho, qp.l, qp.u)  # line 6 (projection onto [l, u])
+    y_new = y + rho * (z_relax - z_new)  # line 7
+    return x_new, z_new, y_new
+
+
+def _inf_norm(v):
+    return jnp.max(jnp.abs(v), initial=0.0)
+
+
+def _residuals(qp: QP, sc: Scaling, x, z, y):
+    """Unscaled residuals and their tolerance scales [OSQP eqs. 24-26]."""
+    Ax = qp.A @ x
+    Px = qp.P @ x
+    Aty = qp.A.T @ y
+    e_inv, d_inv, c_inv = 1.0 / sc.E, 1.0 / sc.D, 1.0 / sc.c
+    prim = _inf_norm(e_inv * (Ax - z))
+    dual = c_inv * _inf_norm(d_inv * (Px + qp.q + Aty))
+    prim_scale = jnp.maximum(_inf_norm(e_inv * Ax), _inf_norm(e_inv * z))
+    dual_scale = c_inv * jnp.maximum(
+        jnp.maximum(_inf_norm(d_inv * Px), _inf_norm(d_inv * Aty)), _inf_norm(d_inv * qp.q)
+    )
+    return prim, dual, prim_scale, dual_scale
+
+
+def _primal_infeasible(qp: QP, sc: Scaling, dy, eps) -> jax.Array:
+    """Farkas certificate from the last dual step [OSQP Sec. 3.4, eq. 29]."""
+    dy_u = sc.E * dy / sc.c  # unscaled
+    # project onto the polar of the recession cone of [l, u]: an infinite
+    # bound admits no dual growth towards it (as OSQP does before the test)
+    dy_u = jnp.where(jnp.isinf(qp.u), jnp.minimum(dy_u, 0.0), dy_u)
+    dy_u = jnp.where(jnp.isinf(qp.l), jnp.maximum(dy_u, 0.0), dy_u)
+    dy = dy_u * sc.c / sc.E
+    norm = _inf_norm(dy_u)
+    at_dy = _inf_norm((qp.A.T @ dy) / sc.D / sc.c)  # A_u' dy_u
+    upper = jnp.where(dy_u > 0, (qp.u / sc.E) * dy_u, 0.0)
+    lower = jnp.where(dy_u < 0, (qp.l / sc.E) * dy_u, 0.0)
+    support = jnp.sum(upper) + jnp.sum(lower)
+    return (norm > 1e-30) & (at_dy <= eps * norm) & (support <= -eps * norm)
+
+
+def _dual_infeasible(qp: QP, sc: Scaling, dx, eps) -> jax.Array:
+    """Unbounded-direction certificate from the last primal step [OSQP eq. 30]."""
+    dx_u = sc.D * dx
+    norm = _inf_norm(dx_u)
+    p_dx = _inf_norm((qp.P @ dx) / sc.D / sc.c)
+    q_dx = jnp.dot(qp.q, dx) / sc.c
+    a_dx = (qp.A @ dx) / sc.E
+    tol = eps * norm
+    ok_rows = jnp.where(
+        jnp.isinf(qp.u) & jnp.isinf(qp.l),
+        True,
+        jnp.where(
+            jnp.isinf(qp.u),
+            a_dx >= -tol,
+            jnp.where(jnp.isinf(qp.l), a_dx <= tol, jnp.abs(a_dx) <= tol),
+        ),
+    )
+    return (norm > 1e-30) & (p_dx <= tol) & (q_dx <= -tol) & jnp.all(ok_rows)
+
+
+def _update_status(qp, sc, s, state_xzy, dx, dy, it):
+    x, z, y = state_xzy
+    prim, dual, prim_scale, dual_scale = _residuals(qp, sc, x, z, y)
+    solved = (prim <= s.eps_abs + s.eps_rel * prim_scale) & (dual <= s.eps_abs + s.eps_rel * dual_scale)
+    bad = ~(jnp.all(jnp.isfinite(x)) & jnp.all(jnp.isfinite(y)))
+    status = jnp.where(
+        bad,
+        Status.NUMERICAL_ERROR,
+        jnp.where(
+            solved,
+            Status.SOLVED,
+            jnp.where(
+                _primal_infeasible(qp, sc, dy, s.eps_pinf),
+                Status.PRIMAL_INFEASIBLE,
+                jnp.where(_dual_infeasible(qp, sc, dx, s.eps_dinf), Status.DUAL_INFEASIBLE, Status.RUNNING),
+            ),
+        ),
+    )
+    status = jnp.where((status == Status.RUNNING) & (it >= s.max_iter), Status.MAX_ITER, status)
+    return status.astype(jnp.int32), prim, dual
+
+
+def _adapt_rho(qp: QP, s: ADMMSettings, state: ADMMState) -> tuple[jax.Array, jax.Array]:
+    """rho <- rho sqrt(scaled primal / scaled dual residual) [OSQP eq. 33]."""
+    Ax, Px, Aty = qp.A @ state.x, qp.P @ state.x, qp.A.T @ state.y
+    prim = _inf_norm(Ax - state.z) / (jnp.maximum(_inf_norm(Ax), _inf_norm(state.z)) + 1e-30)
+    dual = _inf_norm(Px + qp.q + Aty) / (
+        jnp.maximum(jnp.maximum(_inf_norm(Px), _inf_norm(Aty)), _inf_norm(qp.q)) + 1e-30
+    )
+    base = state.rho
+    new = jnp.clip(base * jnp.sqrt(prim / (dual + 1e-30)), 1e-6, 1e6)
+    change = (new > s.adaptive_rho_tolerance * base) | (new < base / s.adaptive_rho_tolerance)
+    rho = jnp.where(change, new, base)
+    K_inv = jnp.where(change, _factor(qp, rho, s.sigma), state.K_inv)
+    return rho, K_inv
+
+
+@dataclasses.dataclass(frozen=True)
+class ADMM:
+    """The solver's static options (hashable; changing one recompiles).
+
+    check_every: ADMM steps between residual checks (the notes measured 25
+      to save a quarter of the time against 10).
+    scaling_sweeps: Ruiz sweeps (10 made the badly conditioned QPs accurate).
+    adaptive_rho: OSQP's rho update at each check, with refactorisation.
+    diff: "implicit" (KKT of the active set) or "unroll" (``unroll_iters``
+      steps, differentiated by JAX).
+    """
+
+    check_every: int = 25
+    scaling_sweeps: int = 10
+    adaptive_rho: bool = False
+    diff: str = "implicit"
+    unroll_iters: int = 200
+
+    def __post_init__(self):
+        if self.diff not in ("implicit", "unroll"):
+            raise ValueError(f"ADMM.diff = {self.diff!r}: allowed 'implicit' or 'unroll'")
+        for name in ("check_every", "unroll_iters"):
+            if int(getattr(self, name)) < 1:
+                raise ValueError(f"ADMM.{name} = {getattr(self, name)}: must be >= 1")
+        if int(self.scaling_sweeps) < 0:
+            raise ValueError(f"ADMM.scaling_sweeps = {self.scaling_sweeps}: must be >= 0")
+
+    # -- jaxopt-style pieces -------------------------------------------------
+    def scale(self, qp: QP, s: ADMMSettings) -> tuple[QP, Scaling]:
+        """Ruiz equilibration, then the per-row rho folded into the rows."""
+        qp_s, sc = ruiz_equilibrate(qp, self.scaling_sweeps)
+        return _fold_row_rho(qp_s, sc, s)
+
+    def init_state(
+        self, qp_s: QP, sc: Scaling, s: ADMMSettings, init: QPSolution | None = None
+    ) -> ADMMState:
+        """Scaled starting point: zeros, or a warm start (x, z, y) in unscaled units."""
+        n, m = qp_s.q.shape[0], qp_s.l.shape[0]
+        dt = qp_s.q.dtype
+        if init is None:
+            x, z, y = jnp.zeros(n, dt), jnp.zeros(m, dt), jnp.zeros(m, dt)
+        else:
+            x = init.x / sc.D
+            z = jnp.clip(init.z * sc.E, qp_s.l, qp_s.u)
+            y = sc.c * init.y / sc.E
+        rho = jnp.asarray(s.rho, dt)
+        return ADMMState(
+            x=x, z=z, y=y, dx=jnp.zeros(n, dt), dy=jnp.zeros(m, dt), rho=rho,
+            K_inv=_factor(qp_s, rho, s.sigma), iterations=jnp.zeros((), jnp.int32),
+            status=jnp.asarray(Status.RUNNING, jnp.int32),
+            prim_res=jnp.asarray(jnp.inf, dt), dual_res=jnp.asarray(jnp.inf, dt),
+        )
+
+    def update(self, qp_s: QP, sc: Scaling, s: ADMMSettings, state: ADMMState) -> ADMMState:
+        """``check_every`` ADMM steps, then the residual and certificate checks."""
+
+        def step(_, c):
+            return _admm_step(qp_s, s, state.K_inv, state.rho, *c)
+
+        # check_every - 1 plain steps, then one that also keeps the deltas
+        # the infeasibility certificates need
+        x0, z0, y0 = jax.lax.fori_loop(0, self.check_every - 1, step, (state.x, state.z, state.y))
+        x, z, y = step(0, (x0, z0, y0))
+        dx, dy = x - x0, y - y0
+        it = state.iterations + self.check_every
+        status, prim, dual = _update_status(qp_s, sc, s, (x, z, y), dx, dy, it)
+        state = state._replace(
+            x=x, z=z, y=y, dx=dx, dy=dy, iterations=it, status=status, prim_res=prim, dual_res=dual
+        )
+        if self.adaptive_rho:
+            rho, K_inv = _adapt_rho(qp_s, s, state)
+            state = state._replace(rho=rho, K_inv=K_inv)
+        return state
+
+    def _solve(self, qp: QP, s: ADMMSettings, init: QPSolution | None) -> QPSolution:
+        qp_s, sc = self.scale(qp, s)
+        state = self.init_state(qp_s, sc, s, init)
+        state = jax.lax.while_loop(
+            lambda st: st.status == Status.RUNNING, lambda st: self.update(qp_s, sc, s, st), state
+        )
+        return _unscale(qp_s, state, sc)
+
+    def _solve_unrolled(self, qp: QP, s: ADMMSettings, init: QPSolution | None) -> QPSolution:
+        qp_s, sc = self.scale(qp, s)
+        st = self.init_state(qp_s, sc, s, init)
+
+        def step(c, _):
+            x, z, y, _, _ = c
+            xn, zn, yn = _admm_step(qp_s, s, st.K_inv, st.rho, x, z, y)
+            return (xn, zn, yn, xn - x, yn - y), None
+
+        (x, z, y, dx, dy), _ = jax.lax.scan(step, (st.x, st.z, st.y, st.dx, st.dy), None, self.unroll_iters)
+        it = jnp.asarray(self.unroll_iters, jnp.int32)
+        status, prim, dual = _update_status(qp_s, sc, s._replace(max_iter=0), (x, z, y), dx, dy, it)
+        return _unscale(
+            qp_s, st._replace(x=x, z=z, y=y, iterations=it, status=status, prim_res=prim, dual_res=dual), sc
+        )
+
+    def run(self, qp: QP, settings: ADMMSettings | None = None, init: QPSolution | None = None) -> QPSolution:
+        """Solve one QP. ``init``: a previous :class:`QPSolution` to warm start from."""
+        s = ADMMSettings() if settings is None else settings
+        s = jax.tree_util.tree_map(jnp.asarray, s)
+        if self.diff == "unroll":
+            return self._solve_unrolled(qp, s, init)
+        return _implicit_solve(self, qp, s, init)
+
+
+def _unscale(qp_s: QP, state: ADMMState, sc: Scaling) -> QPSolution:
+    # the projection leaves z exactly on a bound where it clipped: that is
+    # the active set (ADMM's y on free rows is rounding noise, not zero)
+    at_u = state.z >= qp_s.u
+    at_l = state.z <= qp_s.l
+    active = jnp.where(at_u, 1, jnp.where(at_l, -1, 0)).astype(jnp.int8)
+    return QPSolution(
+        x=sc.D * state.x, z=state.z / sc.E, y=sc.E * state.y / sc.c, active=active, status=state.status,
+        iterations=state.iterations, prim_res=state.prim_res, dual_res=state.dual_res,
+    )
+
+
+# --- optimality conditions and implicit differentiation ----------------------
+
+
+def kkt_residuals(qp: QP, x, y) -> dict[str, jax.Array]:
+    """Infinity norms of the KKT conditions of the QP at (x, y).
+
+    stationarity P x + q + A'y = 0; primal feasibility l <= A x <= u;
+    dual sign (y >= 0 only where the upper bound is active, y <= 0 at the
+    lower); complementarity y+ (u - Ax) = 0 and y- (Ax - l) = 0.
+    """
+    Ax = qp.A @ x
+    y_pos, y_neg = jnp.maximum(y, 0.0), jnp.minimum(y, 0.0)
+    comp_u = jnp.where(jnp.isinf(qp.u), y_pos, y_pos * (qp.u - Ax))
+    comp_l = jnp.where(jnp.isinf(qp.l), y_neg, y_neg * (Ax - qp.l))
+    return {
+        "stationarity": _inf_norm(qp.P @ x + qp.q + qp.A.T @ y),
+        "primal": _inf_norm(jnp.maximum(Ax - qp.u, 0.0) + jnp.maximum(qp.l - Ax, 0.0)),
+        "complementarity": jnp.maximum(_inf_norm(comp_u), _inf_norm(comp_l)),
+    }
+
+
+def active_set_optimality(x, y, qp: QP, active) -> tuple[jax.Array, jax.Array]:
+    """F(x, y; qp) = 0 at the solution, for a fixed active set.
+
+    ``active`` (m,) in {+1, -1, 0} as :attr:`QPSolution.active`; a = active != 0.
+    F_x = P x + q + A'(a y)          (stationarity)
+    F_y = a (A x - b),  b = u on +1 rows, l on -1 rows (the active bound)
+    Implicit differentiation solves dF = 0 for (dx, dy); the tests check F = 0.
+    """
+    on = active != 0
+    a = on.astype(x.dtype)
+    b = jnp.where(active > 0, qp.u, qp.l)
+    b = jnp.where(on, b, 0.0)
+    return qp.P @ x + qp.q + qp.A.T @ (a * y), a * (qp.A @ x - b)
+
+
+def _kkt_transpose_solve(qp: QP, active, rx, ry, delta=1e-8, refine=8):
+    """Solve K [wx; wy] = [rx; ry] for the (symmetric) active-set KKT matrix
+    K = [[P, A_a'], [A_a, 0]] with identity rows for inactive duals.
+
+    Regularised quasi-definite form [[P + dI, A_a'], [A_a, -dI]] reduced to
+    the n x n Schur system P + dI + A_a'A_a / d (Cholesky), then iterative
+    refinement against the exact K, as OSQP's solution polishing does.
+    """
+    active = active != 0
+    a = active.astype(rx.dtype)
+    n = rx.shape[0]
+    scale = 1.0 + _inf_norm(qp.P) + _inf_norm(qp.A) ** 2
+    d = delta * scale
+    M = qp.P + d * jnp.eye(n, dtype=rx.dtype) + qp.A.T @ ((a / d)[:, None] * qp.A)
+    L = cho_factor(M, lower=True)[0]
+
+    def reg_solve(bx, by):
+        wx = cho_solve((L, True), bx + qp.A.T @ (a * by / d))
+        wy = jnp.where(active, (qp.A @ wx - by) / d, by)
+        return wx, wy
+
+    def exact_mul(wx, wy):
+        return qp.P @ wx + qp.A.T @ (a * wy), jnp.where(active, qp.A @ wx, wy)
+
+    ry = jnp.where(active, ry, 0.0)
+    wx, wy = reg_solve(rx, ry)
+
+    def body(_, w):
+        kx, ky = exact_mul(*w)
+        cx, cy = reg_solve(rx - kx, ry - ky)
+        return w[0] + cx, w[1] + cy
+
+    return jax.lax.fori_loop(0, refine, body, (wx, wy))
+
+
+@functools.partial(jax.custom_vjp, nondiff_argnums=(0,))
+def _implicit_core(solver: ADMM, qp: QP, s: ADMMSettings, init) -> QPSolution:
+    return solver._solve(qp, s, init)
+
+
+def _implicit_fwd(solver, qp, s, init):
+    sol = solver._solve(qp, s, init)
+    return sol, (qp, sol)
+
+
+def _implicit_bwd(solver, res, g):
+    del solver
+    qp, sol = res
+    active = sol.active
+    # z = A x at the solution: its cotangent reaches x (and A, below)
+    gx = g.x + qp.A.T @ g.z
+    gy = g.y
+    # w = K^{-1} [gx; gy];  qp_bar = -w' dF/dqp  (implicit function theorem)
+    wx, wy = _kkt_transpose_solve(qp, active, gx, gy)
+    _, vjp = jax.vjp(lambda p: active_set_optimality(sol.x, sol.y, p, active), qp)
+    (qp_bar,) = vjp((-wx, -wy))
+    # z = A x also depends on A directly
+    qp_bar = qp_bar._replace(A=qp_bar.A + jnp.outer(g.z, sol.x))
+    return qp_bar, None, None
+
+
+_implicit_core.defvjp(_implicit_fwd, _implicit_bwd)
+
+
+def _implicit_solve(solver: ADMM, qp: QP, s: ADMMSettings, init) -> QPSolution:
+    # the solver object is static (hashable options): a nondiff argument
+    return _implicit_core(solver, qp, s, init)

@@ -1,0 +1,139 @@
+"""The fixed-point driver of Algorithm 1 (lines 8-21), batched and differentiable.
+
+Algorithm 1 iterates the eCMP offsets: delta_e_{k+1} = T(delta_e_k; theta)
+(DCM plan -> IK and CMM at every waypoint -> swing QP -> CAM rate -> eq. 10)
+until |delta_e_{k+1} - delta_e_k|_inf <= tol or a maximum count.
+:class:`FixedPointIteration` runs any such map ``fun(x, theta) -> (x_new, aux)``
+for one problem; under ``jax.vmap`` every element keeps its own convergence
+flag and iteration count (a finished element is frozen while the slowest one
+runs on).
+
+Differentiation (``diff=``):
+  * ``"none"``: a ``lax.while_loop`` (forward-mode only), the fastest;
+  * ``"unroll"``: ``max_iter`` masked steps in a ``lax.scan``, differentiated
+    step by step;
+  * ``"implicit"``: the implicit function theorem at the fixed point x* =
+    T(x*; theta), as jaxopt's ``custom_fixed_point``: the adjoint
+    w = g + (dT/dx)' w is solved by its own fixed-point iteration (it
+    converges where the forward map contracts) and theta_bar = (dT/dtheta)' w.
+    ``aux`` carries no derivative in this mode: evaluate ``fun(x*, theta)``
+    once more for differentiable outputs.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import functools
+from typing import Any, Callable, NamedTuple
+
+import jax
+import jax.numpy as jnp
+
+
+class FixedPointResult(NamedTuple):
+    x: Any  # the last iterate (pytree like x0)
+    aux: Any  # fun's aux output at the last evaluation
+    iterations: jax.Array  # evaluations of fun done
+    converged: jax.Array  # bool: |x_{k+1} - x_k|_inf <= tol
+    delta: jax.Array  # (max_iter,) |x_{k+1} - x_k|_inf per iteration, NaN after the last
+
+
+def _tree_inf_norm(a, b) -> jax.Array:
+    leaves = jax.tree_util.tree_leaves(jax.tree_util.tree_map(lambda u, v: jnp.max(jnp.abs(u - v), initial=0.0), a, b))
+    return functools.reduce(jnp.maximum, leaves, jnp.zeros(()))
+
+
+@dataclasses.dataclass(frozen=True)
+class FixedPointIteration:
+    """``fun(x, theta) -> (x_new, aux)``; static: max_iter, diff, adjoint_iters."""
+
+    fun: Callable
+    max_iter: int = 10
+    diff: str = "none"
+    adjoint_iters: int = 100
+    adjoint_tol: float = 1e-12
+
+    def __post_init__(self):
+        if self.diff not in ("none", "unroll", "implicit"):
+            raise ValueError(f"FixedPointIteration.diff = {self.diff!r}: allowed 'none', 'unroll', 'implicit'")
+        if int(self.max_iter) < 0:
+            raise ValueError(f"FixedPointIteration.max_iter = {self.max_iter}: must be >= 0")
+
+    def _aux_zeros(self, x0, theta):
+        shapes = jax.eval_shape(self.fun, x0, theta)[1]
+        return jax.tree_util.tree_map(lambda s: jnp.zeros(s.shape, s.dtype), shapes)
+
+    def _loop(self, x0, theta, tol):
+        """while_loop version (forward only)."""
+        hist0 = jnp.full((max(self.max_iter, 1),), jnp.nan)
+
+        def cond(c):
+            _, _, it, done, _ = c
+            return (~done) & (it < self.max_iter)
+
+        def body(c):
+            x, _, it, _, hist = c
+            x_new, aux = self.fun(x, theta)
+            d = _tree_inf_norm(x_new, x)
+            return x_new, aux, it + 1, d <= tol, hist.at[it].set(d)
+
+        init = (x0, self._aux_zeros(x0, theta), jnp.zeros((), jnp.int32), jnp.asarray(False), hist0)
+        x, aux, it, done, hist = jax.lax.while_loop(cond, body, init)
+        return FixedPointResult(x, aux, it, done, hist[: self.max_iter])
+
+    def _scan(self, x0, theta, tol):
+        """Masked lax.scan over max_iter steps (reverse-differentiable)."""
+
+        def step(c, k):
+            x, aux, it, done = c
+            x_new, aux_new = self.fun(x, theta)
+            d = _tree_inf_norm(x_new, x)
+            keep = lambda new, old: jax.tree_util.tree_map(lambda a, b: jnp.where(done, b, a), new, old)  # noqa: E731
+            x_out = keep(x_new, x)
+            aux_out = keep(aux_new, aux)
+            return (x_out, aux_out, jnp.where(done, it, it + 1), done | (d <= tol)), jnp.where(done, jnp.nan, d)
+
+        init = (x0, self._aux_zeros(x0, theta), jnp.zeros((), jnp.int32), jnp.asarray(False))
+        (x, aux, it, done), hist = jax.lax.scan(step, init, jnp.arange(self.max_iter))
+        return FixedPointResult(x, aux, it, done, hist)
+
+    def run(self, x0, theta, tol=1e-6) -> FixedPointResult:
+        tol = jnp.asarray(tol)
+        if self.diff == "unroll":
+            return self._scan(x0, theta, tol)
+        if self.diff == "implicit":
+            return _implicit_run(self, x0, theta, tol)
+        return self._loop(x0, theta, tol)
+
+
+@functools.partial(jax.custom_vjp, nondiff_argnums=(0,))
+def _implicit_run(solver: FixedPointIteration, x0, theta, tol):
+    return solver._loop(x0, theta, tol)
+
+
+def _implicit_fwd(solver, x0, theta, tol):
+    res = solver._loop(x0, theta, tol)
+    return res, (res.x, theta)
+
+
+def _implicit_bwd(solver, saved, g):
+    x_star, theta = saved
+    g_x = g.x
+    _, vjp_x = jax.vjp(lambda x: solver.fun(x, theta)[0], x_star)
+
+    def adj_step(c):
+        w, _, k = c
+        (wt,) = vjp_x(w)
+        w_new = jax.tree_util.tree_map(jnp.add, g_x, wt)
+        return w_new, _tree_inf_norm(w_new, w), k + 1
+
+    w, _, _ = jax.lax.while_loop(
+        lambda c: (c[1] > solver.adjoint_tol) & (c[2] < solver.adjoint_iters), adj_step, (g_x, jnp.asarray(jnp.inf), 0)
+    )
+    _, vjp_theta = jax.vjp(lambda th: solver.fun(x_star, th)[0], theta)
+    (theta_bar,) = vjp_theta(w)
+    x0_bar = jax.tree_util.tree_map(jnp.zeros_like, x_star)
+    return x0_bar, theta_bar, None
+
+
+_implicit_run.defvjp(_implicit_fwd, _implicit_bwd)

@@ -1,0 +1,171 @@
+"""Damped Gauss-Newton (Levenberg-Marquardt) inverse kinematics (eq. 17).
+
+:func:`levenberg_marquardt` is generic: a residual function returning the
+stacked task residual r(q) (k,) and its Jacobian (k, nv) with respect to the
+tangent velocity (MuJoCo's qvel layout), and a retraction that moves q along
+a tangent step on the manifold (the free joint's quaternion). Each problem
+gets a converged flag, its residual and its iteration count; nothing raises
+under jit; a warm start is just the q0 you pass.
+
+:func:`whole_body_ik` stacks the planner's tasks (Section III / eq. 17): CoM
+position (3), base orientation (3), both soles' position and orientation
+(2 x 6) and the free joints q_f at the nominal posture (n_f). For a robot
+with two 6-DoF legs that is 18 + n_f = nv rows: J is square.
+
+Orientation residuals are world-frame rotation vectors e = log(R R_t'),
+with Jacobian J_l(e)^-1 J_omega (exact, not the small-angle approximation).
+"""
+
+from __future__ import annotations
+
+from typing import Callable, NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from jaxcam import kinematics as kin
+from jaxcam.rotations import so3_left_jacobian_inv, so3_log
+
+
+class IKSettings(NamedTuple):
+    """Numeric settings, traced."""
+
+    max_iter: int = 50
+    tol: float = 1e-10  # converged when |r|_inf <= tol
+    damping: float = 1e-6  # initial LM lambda (relative to the mean diagonal of J'J)
+    step_tol: float = 1e-14  # stalled when the accepted step |dq|_inf is below this
+
+
+class IKResult(NamedTuple):
+    q: jax.Array  # (nq,)
+    residual: jax.Array  # (k,) stacked task residual at q
+    residual_norm: jax.Array  # |r|_inf
+    iterations: jax.Array
+    converged: jax.Array  # bool
+
+
+class _LMState(NamedTuple):
+    q: jax.Array
+    r: jax.Array
+    J: jax.Array
+    cost: jax.Array
+    lam: jax.Array
+    it: jax.Array
+    done: jax.Array
+
+
+def levenberg_marquardt(
+    residual_fn: Callable[[jax.Array], tuple[jax.Array, jax.Array]],
+    retract: Callable[[jax.Array, jax.Array], jax.Array],
+    q0: jax.Array,
+    settings: IKSettings | None = None,
+) -> IKResult:
+    """Minimise 1/2 |r(q)|^2 from q0.
+
+    Step: (J'J + lam diag(J'J + 1e-9)) dq = -J'r (Marquardt's scaling);
+    accept when the cost falls (lam / 3), else reject (lam x 4).
+    """
+    s = IKSettings() if settings is None else settings
+    r0, J0 = residual_fn(q0)
+    lam0 = jnp.asarray(s.damping, r0.dtype)
+    st = _LMState(q0, r0, J0, 0.5 * r0 @ r0, lam0, jnp.zeros((), jnp.int32), jnp.max(jnp.abs(r0)) <= s.tol)
+
+    def body(st: _LMState) -> _LMState:
+        JtJ = st.J.T @ st.J
+        g = st.J.T @ st.r
+        D = jnp.diag(JtJ) + 1e-9
+        dq = -jnp.linalg.solve(JtJ + st.lam * jnp.diag(D), g)
+        q_new = retract(st.q, dq)
+        r_new, J_new = residual_fn(q_new)
+        cost_new = 0.5 * r_new @ r_new
+        ok = jnp.isfinite(cost_new) & (cost_new < st.cost)
+        q = jnp.where(ok, q_new, st.q)
+        r = jnp.where(ok, r_new, st.r)
+        J = jnp.where(ok, J_new, st.J)
+        cost = jnp.where(ok, cost_new, st.cost)
+        lam = jnp.where(ok, jnp.maximum(st.lam / 3.0, 1e-15), jnp.minimum(st.lam * 4.0, 1e12))
+        converged = jnp.max(jnp.abs(r)) <= s.tol
+        stalled = (ok & (jnp.max(jnp.abs(dq)) < s.step_tol)) | (st.lam >= 1e12)
+        return _LMState(q, r, J, cost, lam, st.it + 1, converged | stalled)
+
+    st = jax.lax.while_loop(lambda st: (~st.done) & (st.it < s.max_iter), body, st)
+    norm = jnp.max(jnp.abs(st.r))
+    return IKResult(st.q, st.r, norm, st.it, norm <= s.tol)
+
+
+# --- the planner's whole-body tasks -------------------------------------------
+
+
+class TaskSpec(NamedTuple):
+    """Static task description built from a Robot (indices only)."""
+
+    sole_sites: tuple[int, int]  # left, right
+    base_body: int
+    posture_qpos: tuple[int, ...]  # qpos indices of the free joints q_f
+    posture_dof: tuple[int, ...]  # their dof indices
+
+
+def task_spec(robot) -> TaskSpec:
+    """Indices of the planner's IK tasks for a :class:`jaxcam.Robot`."""
+    m = robot.mj_model
+    jids = [m.joint(name).id for name in robot.free_joints]
+    return TaskSpec(
+        sole_sites=(robot.site_id("left_sole"), robot.site_id("right_sole")),
+        base_body=1,
+        posture_qpos=tuple(int(m.jnt_qposadr[j]) for j in jids),
+        posture_dof=tuple(int(m.jnt_dofadr[j]) for j in jids),
+    )
+
+
+class PoseTargets(NamedTuple):
+    """Targets of the whole-body IK, world frame, SI units."""
+
+    com: jax.Array  # (3,)
+    base_rot: jax.Array  # (3, 3)
+    sole_pos: jax.Array  # (2, 3) left, right
+    sole_rot: jax.Array  # (2, 3, 3)
+    posture: jax.Array  # (n_f,) free-joint angles
+
+
+def _orientation_task(R, R_t, J_omega):
+    e = so3_log(R @ R_t.T)
+    return e, so3_left_jacobian_inv(e) @ J_omega
+
+
+def whole_body_residual(tree: kin.KinTree, spec: TaskSpec, q: jax.Array, t: PoseTargets):
+    """Stacked residual [CoM; base rot; left sole (pos, rot); right sole; q_f] and its (k, nv) Jacobian."""
+    fr = kin.forward_kinematics(tree, q)
+    comp = kin.composite_inertias(tree, fr)
+    res = [comp.total_com - t.com]
+    jac = [kin.com_jacobian(tree, fr, comp)]
+    Jb = kin.body_jacobian(tree, fr, spec.base_body)
+    e, Je = _orientation_task(fr.xmat[spec.base_body], t.base_rot, Jb[3:])
+    res.append(e)
+    jac.append(Je)
+    for k, site in enumerate(spec.sole_sites):
+        Js = kin.site_jacobian(tree, fr, site)
+        res.append(fr.site_xpos[site] - t.sole_pos[k])
+        jac.append(Js[:3])
+        e, Je = _orientation_task(fr.site_xmat[site], t.sole_rot[k], Js[3:])
+        res.append(e)
+        jac.append(Je)
+    if spec.posture_qpos:
+        qi = np.asarray(spec.posture_qpos)
+        res.append(q[qi] - t.posture)
+        sel = np.zeros((len(qi), tree.nv))
+        sel[np.arange(len(qi)), np.asarray(spec.posture_dof)] = 1.0
+        jac.append(jnp.asarray(sel, q.dtype))
+    return jnp.concatenate(res), jnp.concatenate(jac, axis=0)
+
+
+def whole_body_ik(
+    tree: kin.KinTree, spec: TaskSpec, q0: jax.Array, targets: PoseTargets, settings: IKSettings | None = None
+) -> IKResult:
+    """IK of eq. (17) at one waypoint from q0 (warm start: the previous waypoint's q)."""
+    return levenberg_marquardt(
+        lambda q: whole_body_residual(tree, spec, q, targets),
+        lambda q, dq: kin.integrate_qpos(tree, q, dq, 1.0),
+        q0,
+        settings,
+    )

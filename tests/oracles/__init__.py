@@ -1,0 +1,1 @@
+"""Independent references used only by the tests (test-only dependencies)."""
