@@ -1,0 +1,237 @@
+"""Algorithm 1: eCMP offsets from the whole-body CAM rate, iterated to a fixed point.
+
+Work in progress (issue 5). What is here: the task-space trajectory of
+Section III (CoM from the DCM plan, base yaw following the feet, stance feet
+fixed, swing feet from quintic waypoints W, free joints at the nominal
+posture); computeIKwithCMM at every eCMP waypoint (eq. 17: IK, then q_dot
+and q_ddot from the square task Jacobian and its derivative); the CAM rate
+l_c_dot = A_l q_ddot + A_l_dot q_dot (eqs. 19, 20 with the swing columns not
+yet split off); the eCMP offsets of eq. (10); and the loop of lines 8-21 in
+the "offsets only" switch (swing waypoints at their Section III defaults).
+Not yet here: the swing QP of eq. (21) (lines 15-17), the dense 1 kHz
+validation, the CLI.
+
+Task-space vector order (rows of J, as :func:`jaxcam.solvers.ik.whole_body_residual`):
+CoM (3), base angular (3), left sole linear (3) and angular (3), right sole
+(6), free joints (n_f). Angular rows are world-frame angular velocities.
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from jaxcam import dcm, gait, kinematics as kin, swing
+from jaxcam.centroidal import task_terms
+from jaxcam.solvers import ik
+from jaxcam.solvers.fixed_point import FixedPointIteration
+
+
+class PlannerModel(NamedTuple):
+    """What the planner needs of a robot: its tree (traced numbers) and
+    static indices. Build with :func:`planner_model`."""
+
+    tree: kin.KinTree
+    spec: ik.TaskSpec
+    q_nominal: jax.Array
+    sole_rot0: jax.Array  # (2, 3, 3) sole orientations at the nominal posture (yaw 0)
+    base_rot0: jax.Array  # (3, 3)
+    mass: jax.Array
+
+
+def planner_model(robot) -> PlannerModel:
+    spec = ik.task_spec(robot)
+    q0 = jnp.asarray(robot.q_nominal)
+    fr = kin.forward_kinematics(robot.kin, q0)
+    return PlannerModel(
+        tree=robot.kin, spec=spec, q_nominal=q0, sole_rot0=fr.site_xmat[np.asarray(spec.sole_sites)],
+        base_rot0=fr.xmat[spec.base_body], mass=jnp.asarray(robot.mass),
+    )
+
+
+def _rz(yaw):
+    c, s = jnp.cos(yaw), jnp.sin(yaw)
+    z, o = jnp.zeros_like(yaw), jnp.ones_like(yaw)
+    return jnp.array([[c, -s, z], [s, c, z], [z, z, o]])
+
+
+def swing_steps(st: gait.GaitStructure) -> dict[str, list[int]]:
+    """Steps k (1-based) in which each foot swings."""
+    out = {"left": [], "right": []}
+    for k in range(1, st.n_steps + 1):
+        out[st.swing_side(k)].append(k)
+    return out
+
+
+def default_swing_waypoints(p: gait.GaitParams, st: gait.GaitStructure, n_sw: int = 5) -> jax.Array:
+    """(n_steps, 3 n_sw, 6) Section III swing waypoints: step k moves F_{k-2} to F_k."""
+    fs = gait.footsteps(p, st)
+    return jnp.stack([
+        swing.initial_waypoints(fs.pos[k - 1], fs.pos[k + 1], fs.yaw[k - 1], fs.yaw[k + 1], p.swing_height, p.t_ss, n_sw)
+        for k in range(1, st.n_steps + 1)
+    ])
+
+
+class TaskPoint(NamedTuple):
+    """Task-space targets and their rates at one time."""
+
+    targets: ik.PoseTargets
+    xd: jax.Array  # (k,) task velocity
+    xdd: jax.Array  # (k,) task acceleration
+
+
+def task_point(model: PlannerModel, p: gait.GaitParams, st: gait.GaitStructure, W: jax.Array,
+               com: jax.Array, com_d: jax.Array, com_dd: jax.Array, t: jax.Array) -> TaskPoint:
+    """The task-space trajectory x_task(t) of Section III at one time t."""
+    fs = gait.footsteps(p, st)
+    starts = {ph.step: ph.start for ph in gait.phase_table(p, st) if ph.kind == "ss"}
+    n_sw = W.shape[1] // 3
+    knots = swing.knot_times(p.t_ss, n_sw)
+    feet = []
+    for side, first in (("left", True), ("right", False)):
+        # initial foothold: F_-1 or F_0, whichever is this side
+        k0 = 0 if bool(fs.is_left[0]) == first else 1
+        pos, vel, acc = fs.pos[k0], jnp.zeros(3), jnp.zeros(3)
+        yaw, yaw_d, yaw_dd = fs.yaw[k0], 0.0 * fs.yaw[k0], 0.0 * fs.yaw[k0]
+        for k in swing_steps(st)[side]:
+            tau = t - starts[k]
+            P, V, A = swing.quintic_rows(tau, knots)
+            w = W[k - 1]
+            inside = (tau > 0.0) & (tau < p.t_ss)
+            after = tau >= 0.0
+            pos = jnp.where(after, (P @ w)[:3], pos)
+            yaw = jnp.where(after, (P @ w)[5], yaw)
+            vel = jnp.where(inside, (V @ w)[:3], jnp.where(after, 0.0, vel))
+            acc = jnp.where(inside, (A @ w)[:3], jnp.where(after, 0.0, acc))
+            yaw_d = jnp.where(inside, (V @ w)[5], jnp.where(after, 0.0, yaw_d))
+            yaw_dd = jnp.where(inside, (A @ w)[5], jnp.where(after, 0.0, yaw_dd))
+        feet.append((pos, vel, acc, yaw, yaw_d, yaw_dd))
+    ez = jnp.array([0.0, 0.0, 1.0])
+    yaw_b = 0.5 * (feet[0][3] + feet[1][3])
+    yaw_bd = 0.5 * (feet[0][4] + feet[1][4])
+    yaw_bdd = 0.5 * (feet[0][5] + feet[1][5])
+    targets = ik.PoseTargets(
+        com=com,
+        base_rot=_rz(yaw_b) @ model.base_rot0,
+        sole_pos=jnp.stack([feet[0][0], feet[1][0]]),
+        sole_rot=jnp.stack([_rz(feet[0][3]) @ model.sole_rot0[0], _rz(feet[1][3]) @ model.sole_rot0[1]]),
+        posture=model.q_nominal[np.asarray(model.spec.posture_qpos, dtype=int)],
+    )
+    n_f = len(model.spec.posture_qpos)
+    xd = jnp.concatenate([com_d, yaw_bd * ez, feet[0][1], feet[0][4] * ez, feet[1][1], feet[1][4] * ez, jnp.zeros(n_f)])
+    xdd = jnp.concatenate([com_dd, yaw_bdd * ez, feet[0][2], feet[0][5] * ez, feet[1][2], feet[1][5] * ez,
+                           jnp.zeros(n_f)])
+    return TaskPoint(targets, xd, xdd)
+
+
+class WaypointDynamics(NamedTuple):
+    """computeIKwithCMM (eq. 17) at one waypoint, plus the joint rates."""
+
+    q: jax.Array  # (nq,)
+    qd: jax.Array  # (nv,)
+    qdd: jax.Array  # (nv,)
+    A_l: jax.Array  # (3, nv) angular rows of A_G (about the CoM)
+    A_l_dot: jax.Array
+    J: jax.Array  # (k, nv) task Jacobian
+    J_dot: jax.Array
+    cam: jax.Array  # (3,) l_c = A_l q_dot   (eq. 19)
+    cam_rate: jax.Array  # (3,) l_c_dot = A_l q_ddot + A_l_dot q_dot   (eq. 20)
+    ik_residual: jax.Array
+    ik_converged: jax.Array
+
+
+def _task_jacobian_dot(model: PlannerModel, terms) -> jax.Array:
+    n_f = len(model.spec.posture_qpos)
+    rows = [terms.J_com_dot, terms.J_base_dot[3:]]
+    for k in range(2):
+        rows += [terms.J_sites_dot[k, :3], terms.J_sites_dot[k, 3:]]
+    rows.append(jnp.zeros((n_f, terms.J_com.shape[1]), terms.J_com.dtype))
+    return jnp.concatenate(rows)
+
+
+def compute_ik_with_cmm(model: PlannerModel, tp: TaskPoint, q0: jax.Array,
+                        ik_settings: ik.IKSettings | None = None) -> WaypointDynamics:
+    """Eq. (17): IK to q (warm start q0), then J, J_dot, A_l, A_l_dot at (q, q_dot)."""
+    res = ik.whole_body_ik(model.tree, model.spec, q0, tp.targets, ik_settings)
+    _, J = ik.whole_body_residual(model.tree, model.spec, res.q, tp.targets)
+    qd = jnp.linalg.solve(J, tp.xd)  # J square (18 + n_f rows): J# = J^-1
+    terms = task_terms(model.tree, res.q, qd, model.spec.sole_sites, model.spec.base_body)
+    J_dot = _task_jacobian_dot(model, terms)
+    qdd = jnp.linalg.solve(J, tp.xdd - J_dot @ qd)
+    A_l, A_l_dot = terms.A_G[3:], terms.A_G_dot[3:]
+    return WaypointDynamics(
+        q=res.q, qd=qd, qdd=qdd, A_l=A_l, A_l_dot=A_l_dot, J=J, J_dot=J_dot,
+        cam=A_l @ qd, cam_rate=A_l @ qdd + A_l_dot @ qd, ik_residual=res.residual_norm, ik_converged=res.converged,
+    )
+
+
+def waypoint_dynamics(model: PlannerModel, p: gait.GaitParams, st: gait.GaitStructure, plan: dcm.DCMPlan,
+                      W: jax.Array, q_init: jax.Array | None = None) -> WaypointDynamics:
+    """Lines 12-14 of Algorithm 1: computeIKwithCMM at all n_w waypoints, each
+    IK warm-started from the previous waypoint's solution (a scan)."""
+    q_init = model.q_nominal if q_init is None else q_init
+
+    def step(q_prev, i):
+        tp = task_point(model, p, st, W, plan.X[i], plan.Xd[i], plan.Xdd[i], plan.t[i])
+        wd = compute_ik_with_cmm(model, tp, q_prev)
+        return wd.q, wd
+
+    _, out = jax.lax.scan(step, q_init, jnp.arange(plan.t.shape[0]))
+    return out
+
+
+def contact_plane_z(plan: dcm.DCMPlan) -> jax.Array:
+    """(n_w,) height of the contact plane under each waypoint (the desired CoP's z)."""
+    return plan.P[:, 2]
+
+
+def offsets_from_cam_rate(plan: dcm.DCMPlan, cam_rate: jax.Array, mass) -> jax.Array:
+    """Line 19: Delta E_xy of eq. (10), positions taken in the contact frame
+    (z from the contact plane under each waypoint), the CAM rate world-aligned."""
+    z0 = contact_plane_z(plan)
+    X_c = plan.X.at[:, 2].add(-z0)
+    E_z = plan.E[:, 2] - z0
+    return dcm.ecmp_offset(E_z, X_c, plan.P[:, :2], cam_rate[:, :2], plan.b, mass)
+
+
+def multibody_cop(plan: dcm.DCMPlan, cam_rate: jax.Array, mass) -> jax.Array:
+    """(n_w, 3) CoP of eq. (6) from the planned CoM acceleration and the multi-body
+    CAM rate (the validation quantity of Fig. 4), in the contact plane."""
+    f = dcm.contact_force(plan.X, plan.E, plan.b, mass)  # = m (x_ddot - g): eq. (5)
+    z0 = contact_plane_z(plan)
+    X_c = plan.X.at[:, 2].add(-z0)
+    cop = jax.vmap(dcm.cop_from_wrench)(X_c, f, cam_rate)
+    return cop.at[:, 2].add(z0)
+
+
+class OffsetPlan(NamedTuple):
+    delta_e_xy: jax.Array  # (n_w, 2) converged offsets
+    plan: dcm.DCMPlan  # the DCM plan with those offsets
+    dyn: WaypointDynamics  # whole-body quantities along it
+    iterations: jax.Array
+    converged: jax.Array
+    delta: jax.Array  # (max_iter,) |Delta E_k+1 - Delta E_k|_inf per iteration
+
+
+def plan_offsets(model: PlannerModel, p: gait.GaitParams, st: gait.GaitStructure, max_iter: int = 5,
+                 tol=1e-5, n_sw: int = 5, diff: str = "none") -> OffsetPlan:
+    """Algorithm 1, lines 8-21, with the swing optimisation switched off
+    (the paper's "eCMP offsets only"): Delta E <- (10)(CAM rate of the plan with Delta E).
+    max_iter = 0 is the 3D-DCM baseline (iteration 0)."""
+    W = default_swing_waypoints(p, st, n_sw)
+
+    def T(delta, theta):
+        p_, W_ = theta
+        plan = dcm.plan_dcm(p_, st, delta)  # lines 10, 20
+        dyn = waypoint_dynamics(model, p_, st, plan, W_)  # lines 11-14
+        return offsets_from_cam_rate(plan, dyn.cam_rate, model.mass), None  # lines 18, 19
+
+    fp = FixedPointIteration(T, max_iter=max_iter, diff=diff)
+    n_w = st.n_waypoints
+    res = fp.run(jnp.zeros((n_w, 2)), (p, W), tol)
+    plan = dcm.plan_dcm(p, st, res.x)
+    dyn = waypoint_dynamics(model, p, st, plan, W)
+    return OffsetPlan(res.x, plan, dyn, res.iterations, res.converged, res.delta)

@@ -1,0 +1,79 @@
+"""Algorithm 1 with the eCMP offsets (swing QP not yet in): Talos, small gait."""
+
+import jax
+import jax.numpy as jnp
+import mujoco
+import numpy as np
+import pytest
+
+from jaxcam import dcm, gait, planner
+
+ST = gait.GaitStructure(n_steps=2, n_ss=12, n_ds=4, n_settle=6)
+
+
+@pytest.fixture(scope="module")
+def plans(talos):
+    model = planner.planner_model(talos)
+    p = gait.make_params(ST, step_length=0.2, t_ss=0.7, t_ds=0.2, t_settle=0.6, com_height=0.82)
+
+    def run(max_iter):
+        res = jax.jit(lambda p: planner.plan_offsets(model, p, ST, max_iter=max_iter, tol=1e-9))(p)
+        cop = planner.multibody_cop(res.plan, res.dyn.cam_rate, model.mass)
+        return res, np.asarray(cop)
+
+    return model, p, run(0), run(3)
+
+
+def _cop_err(res, cop):
+    return np.abs(cop[:, :2] - np.asarray(res.plan.P[:, :2]))
+
+
+def test_offsets_remove_the_cop_error_of_the_baseline(plans):
+    _, _, (base, cop0), (cam, cop3) = plans
+    e0, e3 = _cop_err(base, cop0).mean(0), _cop_err(cam, cop3).mean(0)
+    assert np.all(e0 > 5e-4)  # the baseline misses the CoP by the CAM the swing induces
+    assert np.all(e3 < 1e-4)  # mean below 0.1 mm in x and y at the waypoints
+    assert np.all(e3 < e0 / 10)
+    d = np.asarray(cam.delta)
+    assert np.all(np.diff(d) < 0)  # the change of the offsets shrinks every iteration
+    assert int(cam.iterations) == 3
+    assert bool(base.dyn.ik_converged.all()) and bool(cam.dyn.ik_converged.all())
+
+
+def test_whole_body_rates_agree_with_mujoco(talos, plans):
+    """At the waypoints: the sole velocities J q_dot against mj_jacSite, and the
+    CAM A_l q_dot against mj_subtreeVel (angular momentum about the CoM)."""
+    model, _, _, (cam, _) = plans
+    m, d = talos.mj_model, mujoco.MjData(talos.mj_model)
+    dyn = cam.dyn
+    sites = model.spec.sole_sites
+    for i in (5, 14, 20):  # inside the first swing, and after it
+        d.qpos[:] = np.asarray(dyn.q[i])
+        d.qvel[:] = np.asarray(dyn.qd[i])
+        mujoco.mj_forward(m, d)
+        mujoco.mj_subtreeVel(m, d)
+        np.testing.assert_allclose(d.subtree_angmom[1], dyn.cam[i], atol=1e-9)
+        np.testing.assert_allclose(d.subtree_com[0], cam.plan.X[i], atol=1e-8)
+        for k, s in enumerate(sites):
+            jp, jr = np.zeros((3, m.nv)), np.zeros((3, m.nv))
+            mujoco.mj_jacSite(m, d, jp, jr, s)
+            np.testing.assert_allclose(jp @ d.qvel, dyn.J[i, 6 + 6 * k : 9 + 6 * k] @ dyn.qd[i], atol=1e-9)
+
+
+def test_cam_rate_is_the_time_derivative_of_the_cam(plans):
+    """eq. (20) against a central difference of eq. (19): the whole chain (DCM
+    closed form at any time, task trajectory, IK, A_l q_dot) evaluated at t +- h."""
+    model, p, _, (cam, _) = plans
+    W = planner.default_swing_waypoints(p, ST)
+    h = 1e-5
+
+    @jax.jit
+    def cam_at(t, q0):
+        c = dcm.evaluate(cam.plan, t[None])
+        tp = planner.task_point(model, p, ST, W, c.x[0], c.xd[0], c.xdd[0], t)
+        return planner.compute_ik_with_cmm(model, tp, q0).cam
+
+    for i in (14, 17, 21, 30):  # single support (both feet), double support
+        t, q = cam.plan.t[i], cam.dyn.q[i]
+        fd = (cam_at(t + h, q) - cam_at(t - h, q)) / (2 * h)
+        np.testing.assert_allclose(fd, cam.dyn.cam_rate[i], atol=1e-5 * (1 + float(jnp.max(jnp.abs(fd)))))
