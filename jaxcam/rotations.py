@@ -66,15 +66,19 @@ def quat_integrate(q: jnp.ndarray, omega_body: jnp.ndarray, dt) -> jnp.ndarray:
 def so3_log(R: jnp.ndarray) -> jnp.ndarray:
     """Rotation vector of R (3, 3): axis * angle with angle in [0, pi).
 
-    Smooth at the identity (first-order series); accurate away from pi,
-    which is where IK residuals live.
+    theta = atan2(sin, cos) from the skew part and the trace; smooth at the
+    identity (series theta / sin theta = 1 + theta^2 / 6, with no sqrt or
+    arccos evaluated at its singular point, so forward and reverse
+    derivatives stay finite there); accurate away from pi, which is where IK
+    residuals live.
     """
-    cos_t = jnp.clip(0.5 * (jnp.trace(R) - 1.0), -1.0, 1.0)
-    theta = jnp.arccos(cos_t)
+    cos_t = 0.5 * (jnp.trace(R) - 1.0)
     w = 0.5 * jnp.array([R[2, 1] - R[1, 2], R[0, 2] - R[2, 0], R[1, 0] - R[0, 1]])
-    small = theta < 1e-6
-    safe = jnp.where(small, 1.0, theta)
-    factor = jnp.where(small, 1.0 + theta**2 / 6.0, safe / jnp.sin(safe))
+    s2 = jnp.dot(w, w)  # sin^2 theta
+    small = (s2 < 1e-12) & (cos_t > 0.0)
+    sin_t = jnp.sqrt(jnp.where(small, 1.0, s2))
+    theta = jnp.arctan2(sin_t, cos_t)
+    factor = jnp.where(small, 1.0 + s2 / 6.0, theta / sin_t)
     return factor * w
 
 

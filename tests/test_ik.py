@@ -109,3 +109,12 @@ def test_left_jacobian_inverse_against_finite_differences():
             Rm = np.asarray(axis_angle_to_mat(jnp.asarray(np.eye(3)[k]), -h)) @ R
             num[:, k] = (np.asarray(so3_log(jnp.asarray(Rp))) - np.asarray(so3_log(jnp.asarray(Rm)))) / (2 * h)
         np.testing.assert_allclose(so3_left_jacobian_inv(jnp.asarray(phi)), num, atol=1e-7)
+
+
+def test_so3_log_is_differentiable_at_the_identity():
+    """d log(exp(w^)) / dw = I at w = 0 in forward and reverse mode (IK residuals
+    sit exactly at the identity once converged)."""
+    f = lambda w: so3_log(axis_angle_to_mat(jnp.array([0.0, 0.0, 1.0]), w[2]) @ axis_angle_to_mat(  # noqa: E731
+        jnp.array([1.0, 0.0, 0.0]), w[0]) @ axis_angle_to_mat(jnp.array([0.0, 1.0, 0.0]), w[1]))
+    for jac in (jax.jacfwd(f), jax.jacrev(f)):
+        np.testing.assert_allclose(jac(jnp.zeros(3)), np.eye(3), atol=1e-12)

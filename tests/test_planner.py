@@ -1,5 +1,7 @@
 """Algorithm 1 with the eCMP offsets (swing QP not yet in): Talos, small gait."""
 
+import dataclasses
+
 import jax
 import jax.numpy as jnp
 import mujoco
@@ -77,3 +79,25 @@ def test_cam_rate_is_the_time_derivative_of_the_cam(plans):
         t, q = cam.plan.t[i], cam.dyn.q[i]
         fd = (cam_at(t + h, q) - cam_at(t - h, q)) / (2 * h)
         np.testing.assert_allclose(fd, cam.dyn.cam_rate[i], atol=1e-5 * (1 + float(jnp.max(jnp.abs(fd)))))
+
+
+def test_vmap_equals_loop_and_forward_derivative_matches_finite_differences(talos, plans):
+    model, p, _, _ = plans
+
+    def score(step_length):
+        q = dataclasses.replace(p, step_length=jnp.full((ST.n_steps,), step_length))  # traced, past the host checks
+        res = planner.plan_offsets(model, q, ST, max_iter=1)
+        return jnp.sum(res.dyn.cam_rate**2), res.delta_e_xy
+
+    f = jax.jit(score)
+    lengths = jnp.array([0.15, 0.25])
+    vs, ve = jax.jit(jax.vmap(score))(lengths)
+    for i in range(2):
+        s, e = f(lengths[i])
+        np.testing.assert_allclose(vs[i], s, rtol=1e-10)
+        np.testing.assert_allclose(ve[i], e, atol=1e-12)
+    # forward mode through IK, CMM and the DCM closed form against central differences
+    g = jax.jit(jax.jacfwd(lambda L: score(L)[0]))(0.2)
+    h = 1e-5
+    fd = (f(0.2 + h)[0] - f(0.2 - h)[0]) / (2 * h)
+    np.testing.assert_allclose(g, fd, rtol=1e-5)
