@@ -25,8 +25,10 @@ import jax.numpy as jnp
 import numpy as np
 
 from jaxcam import dcm, gait, kinematics as kin, swing
+from jaxcam.rotations import euler_angular, euler_rotation, rz as _rz
 from jaxcam.centroidal import task_terms
-from jaxcam.solvers import ik
+from jaxcam import swing_qp
+from jaxcam.solvers import ADMMSettings, QPSolution, Status, ik
 from jaxcam.solvers.fixed_point import FixedPointIteration
 
 
@@ -40,6 +42,9 @@ class PlannerModel(NamedTuple):
     sole_rot0: jax.Array  # (2, 3, 3) sole orientations at the nominal posture (yaw 0)
     base_rot0: jax.Array  # (3, 3)
     mass: jax.Array
+    leg_dofs: np.ndarray  # (12,) static: left leg then right leg dof indices
+    qd_max: jax.Array  # (12,) joint velocity limits of the leg dofs, rad/s
+    qdd_max: jax.Array  # (12,) joint acceleration limits, rad/s^2
 
 
 def planner_model(robot) -> PlannerModel:
@@ -49,13 +54,10 @@ def planner_model(robot) -> PlannerModel:
     return PlannerModel(
         tree=robot.kin, spec=spec, q_nominal=q0, sole_rot0=fr.site_xmat[np.asarray(spec.sole_sites)],
         base_rot0=fr.xmat[spec.base_body], mass=jnp.asarray(robot.mass),
+        leg_dofs=np.asarray(robot.leg_dof_idx).reshape(-1),
+        qd_max=jnp.asarray(robot.qvel_max[np.asarray(robot.leg_dof_idx).reshape(-1)]),
+        qdd_max=jnp.asarray(robot.qacc_max[np.asarray(robot.leg_dof_idx).reshape(-1)]),
     )
-
-
-def _rz(yaw):
-    c, s = jnp.cos(yaw), jnp.sin(yaw)
-    z, o = jnp.zeros_like(yaw), jnp.ones_like(yaw)
-    return jnp.array([[c, -s, z], [s, c, z], [z, z, o]])
 
 
 def swing_steps(st: gait.GaitStructure) -> dict[str, list[int]]:
@@ -92,37 +94,37 @@ def task_point(model: PlannerModel, p: gait.GaitParams, st: gait.GaitStructure, 
     knots = swing.knot_times(p.t_ss, n_sw)
     feet = []
     for side, first in (("left", True), ("right", False)):
-        # initial foothold: F_-1 or F_0, whichever is this side
-        k0 = 0 if bool(fs.is_left[0]) == first else 1
-        pos, vel, acc = fs.pos[k0], jnp.zeros(3), jnp.zeros(3)
-        yaw, yaw_d, yaw_dd = fs.yaw[k0], 0.0 * fs.yaw[k0], 0.0 * fs.yaw[k0]
+        # 6 spline coordinates (x, y, z, roll, pitch, yaw), their rates and accelerations
+        k0 = 0 if bool(fs.is_left[0]) == first else 1  # initial foothold F_-1 or F_0
+        zero3 = jnp.zeros(3, fs.pos.dtype)
+        pose = jnp.concatenate([fs.pos[k0], zero3.at[2].set(fs.yaw[k0])])
+        rate = jnp.zeros(6, fs.pos.dtype)
+        accel = jnp.zeros(6, fs.pos.dtype)
         for k in swing_steps(st)[side]:
             tau = t - starts[k]
             P, V, A = swing.quintic_rows(tau, knots)
             w = W[k - 1]
             inside = (tau > 0.0) & (tau < p.t_ss)
             after = tau >= 0.0
-            pos = jnp.where(after, (P @ w)[:3], pos)
-            yaw = jnp.where(after, (P @ w)[5], yaw)
-            vel = jnp.where(inside, (V @ w)[:3], jnp.where(after, 0.0, vel))
-            acc = jnp.where(inside, (A @ w)[:3], jnp.where(after, 0.0, acc))
-            yaw_d = jnp.where(inside, (V @ w)[5], jnp.where(after, 0.0, yaw_d))
-            yaw_dd = jnp.where(inside, (A @ w)[5], jnp.where(after, 0.0, yaw_dd))
-        feet.append((pos, vel, acc, yaw, yaw_d, yaw_dd))
+            pose = jnp.where(after, P @ w, pose)
+            rate = jnp.where(inside, V @ w, jnp.where(after, 0.0, rate))
+            accel = jnp.where(inside, A @ w, jnp.where(after, 0.0, accel))
+        omega, omega_d = euler_angular(pose[3:], rate[3:], accel[3:])
+        feet.append((pose, rate, accel, omega, omega_d))
     ez = jnp.array([0.0, 0.0, 1.0])
-    yaw_b = 0.5 * (feet[0][3] + feet[1][3])
-    yaw_bd = 0.5 * (feet[0][4] + feet[1][4])
-    yaw_bdd = 0.5 * (feet[0][5] + feet[1][5])
+    yaw_b = 0.5 * (feet[0][0][5] + feet[1][0][5])
+    yaw_bd = 0.5 * (feet[0][1][5] + feet[1][1][5])
+    yaw_bdd = 0.5 * (feet[0][2][5] + feet[1][2][5])
     targets = ik.PoseTargets(
         com=com,
         base_rot=_rz(yaw_b) @ model.base_rot0,
-        sole_pos=jnp.stack([feet[0][0], feet[1][0]]),
-        sole_rot=jnp.stack([_rz(feet[0][3]) @ model.sole_rot0[0], _rz(feet[1][3]) @ model.sole_rot0[1]]),
+        sole_pos=jnp.stack([feet[0][0][:3], feet[1][0][:3]]),
+        sole_rot=jnp.stack([euler_rotation(feet[k][0][3:]) @ model.sole_rot0[k] for k in range(2)]),
         posture=model.q_nominal[np.asarray(model.spec.posture_qpos, dtype=int)],
     )
     n_f = len(model.spec.posture_qpos)
-    xd = jnp.concatenate([com_d, yaw_bd * ez, feet[0][1], feet[0][4] * ez, feet[1][1], feet[1][4] * ez, jnp.zeros(n_f)])
-    xdd = jnp.concatenate([com_dd, yaw_bdd * ez, feet[0][2], feet[0][5] * ez, feet[1][2], feet[1][5] * ez,
+    xd = jnp.concatenate([com_d, yaw_bd * ez, feet[0][1][:3], feet[0][3], feet[1][1][:3], feet[1][3], jnp.zeros(n_f)])
+    xdd = jnp.concatenate([com_dd, yaw_bdd * ez, feet[0][2][:3], feet[0][4], feet[1][2][:3], feet[1][4],
                            jnp.zeros(n_f)])
     return TaskPoint(targets, xd, xdd)
 
@@ -235,3 +237,138 @@ def plan_offsets(model: PlannerModel, p: gait.GaitParams, st: gait.GaitStructure
     plan = dcm.plan_dcm(p, st, res.x)
     dyn = waypoint_dynamics(model, p, st, plan, W)
     return OffsetPlan(res.x, plan, dyn, res.iterations, res.converged, res.delta)
+
+
+# --- Algorithm 1 with the swing QP (lines 8-21) --------------------------------
+
+METHODS = ("baseline", "ecmp", "swing", "cam")
+"""baseline: iteration 0 (no offsets, default swing); ecmp: eCMP offsets only
+(lines 15-17 off); swing: swing optimisation only (lines 18-20 off); cam: both."""
+
+
+class PlannerSettings(NamedTuple):
+    """Traced planner numbers (weights, bounds, tolerances, limit scaling)."""
+
+    tol: float = 1e-5  # |Delta E_k+1 - Delta E_k|_inf (m), line 21
+    weights: swing_qp.SwingWeights = swing_qp.SwingWeights()
+    bounds: swing_qp.SwingBounds = swing_qp.SwingBounds()
+    qp: ADMMSettings = ADMMSettings(eps_abs=1e-5, eps_rel=1e-5, max_iter=20000)
+    qd_scale: float = 1.0  # scales q_dot_max (what-if studies, tests)
+    qdd_scale: float = 1.0  # scales q_ddot_max
+
+
+def swing_phase_indices(st: gait.GaitStructure) -> np.ndarray:
+    """(n_steps, n_ss + 1) static waypoint indices of each single-support phase."""
+    out, i = [], 0
+    for kind, _ in st.phases:
+        n = st.intervals(kind)
+        if kind == "ss":
+            out.append(np.arange(i, i + n + 1))
+        i += n
+    return np.stack(out)
+
+
+class CAMPlan(NamedTuple):
+    delta_e_xy: jax.Array  # (n_w, 2)
+    W: jax.Array  # (n_steps, 3 n_sw, 6)
+    plan: dcm.DCMPlan
+    dyn: WaypointDynamics  # along the final plan (IK at every waypoint)
+    cam_rate_model: jax.Array  # (n_w, 3) L_c_dot used for the last offsets (QP model in swing phases)
+    qp_status: jax.Array  # (n_steps,) of the last iteration (0 where the QP is off)
+    qp_iterations: jax.Array
+    iterations: jax.Array
+    converged: jax.Array
+    delta: jax.Array  # (max_iter,) change per iteration
+
+
+def _swing_update(model, p, st, plan, dyn, W, W_def, s: PlannerSettings, cam_ref, cam_rate_ref, warm=None):
+    """Lines 15-18: one QP per swing phase (vmapped over the steps), the new W
+    and the CAM rate of eq. (20) predicted by the QP's linear model."""
+    idx = swing_phase_indices(st)
+    starts = jnp.stack([ph.start for ph in gait.phase_table(p, st) if ph.kind == "ss"])
+    sides = np.array([st.swing_side(k) == "right" for k in range(1, st.n_steps + 1)])
+    fs = gait.footsteps(p, st)
+    floor = jnp.minimum(fs.pos[:-2, 2], fs.pos[2:, 2])  # lower of the two footholds of each step
+    take = lambda a: a[idx]  # noqa: E731
+    data = swing_qp.PhaseData(
+        tau=plan.t[idx] - starts[:, None], J=take(dyn.J), J_dot=take(dyn.J_dot), A_l=take(dyn.A_l),
+        A_l_dot=take(dyn.A_l_dot), qd=take(dyn.qd), qdd=take(dyn.qdd), cam=take(dyn.cam),
+        cam_rate=take(dyn.cam_rate), cam_ref=cam_ref[idx], cam_rate_ref=cam_rate_ref[idx],
+    )
+    qd_max = model.qd_max * s.qd_scale
+    qdd_max = model.qdd_max * s.qdd_scale
+
+    n_leg = model.leg_dofs.shape[0] // 2
+
+    def one(data_k, W_k, Wd_k, floor_k, right, init):
+        # (23) on the swing leg's joints (S_q): with CoM, base and stance foot
+        # held as tasks, the stance leg's rates do not depend on the swing
+        legs = jnp.where(right, jnp.arange(n_leg, 2 * n_leg), jnp.arange(n_leg))
+        dofs = jnp.asarray(model.leg_dofs)[legs]
+        r = swing_qp.solve_swing_qp(
+            data_k, W_k, Wd_k, p.t_ss, floor_k, right, dofs, qd_max[legs], qdd_max[legs], s.weights, s.bounds, s.qp,
+            init,
+        )
+        # an unsolved QP leaves the swing as it was; its status is reported
+        ok = r.qp.status == Status.SOLVED
+        keep = lambda new, old: jnp.where(ok, new, old)  # noqa: E731
+        return r._replace(W=keep(r.W, W_k), cam=keep(r.cam, data_k.cam), cam_rate=keep(r.cam_rate, data_k.cam_rate))
+
+    res = jax.vmap(one)(data, W, W_def, floor, jnp.asarray(sides), warm)
+    cam_rate = dyn.cam_rate.at[idx.reshape(-1)].set(res.cam_rate.reshape(-1, 3))
+    return res, cam_rate
+
+
+def _cold_start(st: gait.GaitStructure, n_sw: int) -> QPSolution:
+    """A zero QPSolution per swing phase (a cold start) with the swing QP's sizes."""
+    n = 3 * (n_sw - 2) * 6
+    m = (2 * st.n_ss - 1) * (6 + 2 * 6)  # samples (interior waypoints + midpoints) x (cartesian, q_dot, q_ddot)
+    z = lambda *shape: jnp.zeros((st.n_steps,) + shape)  # noqa: E731
+    i = jnp.zeros(st.n_steps, jnp.int32)
+    return QPSolution(z(n), z(m), z(m), jnp.zeros((st.n_steps, m), jnp.int8), i, i, z(), z())
+
+
+def plan_cam(model: PlannerModel, p: gait.GaitParams, st: gait.GaitStructure, method: str = "cam",
+             settings: PlannerSettings | None = None, max_iter: int = 5, n_sw: int = 5,
+             cam_ref: jax.Array | None = None, cam_rate_ref: jax.Array | None = None) -> CAMPlan:
+    """Algorithm 1 (lines 8-21) for one gait; ``method`` in METHODS (static)."""
+    if method not in METHODS:
+        raise ValueError(f"method = {method!r}: allowed {', '.join(METHODS)}")
+    s = PlannerSettings() if settings is None else settings
+    use_swing = method in ("swing", "cam")
+    use_offsets = method in ("ecmp", "cam")
+    n_iter = 0 if method == "baseline" else max_iter
+    n_w = st.n_waypoints
+    L_ref, Ld_ref = gait.cam_waypoints(st)
+    cam_ref = L_ref if cam_ref is None else cam_ref
+    cam_rate_ref = Ld_ref if cam_rate_ref is None else cam_rate_ref
+    W0 = default_swing_waypoints(p, st, n_sw)
+
+    def T(x, theta):
+        delta, W, warm = x
+        plan = dcm.plan_dcm(p, st, delta)  # line 10 (and 20 for the previous offsets)
+        dyn = waypoint_dynamics(model, p, st, plan, W)  # lines 11-14
+        if use_swing:
+            # lines 15-18; each QP warm-started from its solution of the previous iteration
+            res, cam_rate = _swing_update(model, p, st, plan, dyn, W, W0, s, cam_ref, cam_rate_ref, warm)
+            W_new, status, its, warm = res.W, res.qp.status, res.qp.iterations, res.qp
+        else:
+            cam_rate, W_new = dyn.cam_rate, W
+            status = its = jnp.zeros(st.n_steps, jnp.int32)
+        delta_new = offsets_from_cam_rate(plan, cam_rate, model.mass) if use_offsets else delta  # line 19
+        return (delta_new, W_new, warm), (cam_rate, status, its)
+
+    def distance(a, b):  # line 21: on the offsets; on the swing when the offsets are off
+        if use_offsets:
+            return jnp.max(jnp.abs(a[0] - b[0]))
+        return jnp.max(jnp.abs(a[1] - b[1]))
+
+    fp = FixedPointIteration(T, max_iter=n_iter, distance=distance)
+    res = fp.run((jnp.zeros((n_w, 2)), W0, _cold_start(st, n_sw)), None, s.tol)
+    delta, W, _ = res.x
+    plan = dcm.plan_dcm(p, st, delta)
+    dyn = waypoint_dynamics(model, p, st, plan, W)
+    cam_rate_model, status, its = res.aux
+    if n_iter == 0:
+        cam_rate_model = dyn.cam_rate
+    return CAMPlan(delta, W, plan, dyn, cam_rate_model, status, its, res.iterations, res.converged, res.delta)

@@ -10,6 +10,7 @@
 
 from __future__ import annotations
 
+import jax
 import jax.numpy as jnp
 
 
@@ -96,3 +97,45 @@ def so3_left_jacobian_inv(phi: jnp.ndarray) -> jnp.ndarray:
     coef = jnp.where(small, 1.0 / 12.0 + theta2 / 720.0, 1.0 / t2 - (1.0 + jnp.cos(t)) / (2.0 * t * jnp.sin(t)))
     K = skew(phi)
     return jnp.eye(3, dtype=phi.dtype) - 0.5 * K + coef * (K @ K)
+
+
+# --- Euler angles of the swing spline (roll, pitch, yaw; R = Rz Ry Rx) ---
+
+
+def rz(yaw):
+    """Rotation about z by yaw (rad)."""
+    c, s = jnp.cos(yaw), jnp.sin(yaw)
+    z, o = jnp.zeros_like(yaw), jnp.ones_like(yaw)
+    return jnp.array([[c, -s, z], [s, c, z], [z, z, o]])
+
+
+def ry(a):
+    """Rotation about y."""
+    c, s = jnp.cos(a), jnp.sin(a)
+    z, o = jnp.zeros_like(a), jnp.ones_like(a)
+    return jnp.array([[c, z, s], [z, o, z], [-s, z, c]])
+
+
+def rx(a):
+    """Rotation about x."""
+    c, s = jnp.cos(a), jnp.sin(a)
+    z, o = jnp.zeros_like(a), jnp.ones_like(a)
+    return jnp.array([[o, z, z], [z, c, -s], [z, s, c]])
+
+
+def euler_rotation(rpy):
+    """R = Rz(yaw) Ry(pitch) Rx(roll): the swing spline's rotational coordinates."""
+    return rz(rpy[2]) @ ry(rpy[1]) @ rx(rpy[0])
+
+
+def euler_rate_matrix(rpy):
+    """E with omega_world = E (roll_dot, pitch_dot, yaw_dot) for R = Rz Ry Rx."""
+    Rz = rz(rpy[2])
+    ex, ey, ez = jnp.eye(3)
+    return jnp.stack([Rz @ ry(rpy[1]) @ ex, Rz @ ey, ez], axis=1)
+
+
+def euler_angular(rpy, rpy_d, rpy_dd):
+    """World angular velocity and acceleration from Euler angles and their rates."""
+    E, E_dot = jax.jvp(euler_rate_matrix, (rpy,), (rpy_d,))
+    return E @ rpy_d, E @ rpy_dd + E_dot @ rpy_d

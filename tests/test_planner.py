@@ -101,3 +101,52 @@ def test_vmap_equals_loop_and_forward_derivative_matches_finite_differences(talo
     h = 1e-5
     fd = (f(0.2 + h)[0] - f(0.2 - h)[0]) / (2 * h)
     np.testing.assert_allclose(g, fd, rtol=1e-5)
+
+
+def test_swing_qp_keeps_a_tight_velocity_limit_that_the_default_swing_breaks(talos):
+    """Joint velocity limit set below what the Section III swing needs: the
+    baseline breaks it, the optimised swing (swing QP only) keeps it at every
+    waypoint, evaluated by IK on the final trajectory (not the QP's model)."""
+    model = planner.planner_model(talos)
+    p = gait.make_params(ST, step_length=0.3, t_ss=0.7, t_ds=0.2, t_settle=0.6, com_height=0.82)
+    idx = planner.swing_phase_indices(ST)
+    right = np.array([ST.swing_side(k) == "right" for k in range(1, ST.n_steps + 1)])
+
+    def swing_leg_ratio(res, scale):
+        qd = np.abs(np.asarray(res.dyn.qd))
+        out = []
+        for k in range(ST.n_steps):
+            dofs = model.leg_dofs[6:] if right[k] else model.leg_dofs[:6]
+            lim = np.asarray(model.qd_max[6:] if right[k] else model.qd_max[:6]) * scale
+            out.append(np.max(qd[idx[k]][:, dofs] / lim))
+        return max(out)
+
+    run = jax.jit(lambda p, s, method: planner.plan_cam(model, p, ST, method=method, max_iter=4, settings=s),
+                  static_argnums=2)
+    base = run(p, planner.PlannerSettings(), "baseline")
+    need = swing_leg_ratio(base, 1.0)
+    scale = 0.85 * need  # a velocity limit 15 % below the default swing's peak (accelerations left free)
+    opt = run(p, planner.PlannerSettings(qd_scale=scale, qdd_scale=10.0), "swing")
+    assert swing_leg_ratio(base, scale) > 1.1
+    assert np.all(np.asarray(opt.qp_status) == 1)
+    assert swing_leg_ratio(opt, scale) <= 1.0 + 2e-2  # the QP's linear model, checked by IK
+    assert bool(opt.dyn.ik_converged.all())
+
+
+def test_cam_aware_plan_meets_the_acceleration_limit_and_the_cop(talos):
+    """0.3 m steps in 0.7 s: the Section III swing exceeds Talos' 30 rad/s^2 on
+    a leg joint; Algorithm 1 with both switches meets it (to the QP model's
+    linearisation, checked by IK) and puts the multi-body CoP on the desired one."""
+    model = planner.planner_model(talos)
+    p = gait.make_params(ST, step_length=0.3, t_ss=0.7, t_ds=0.2, t_settle=0.6, com_height=0.82)
+    run = jax.jit(lambda p, method: planner.plan_cam(model, p, ST, method=method, max_iter=5), static_argnums=1)
+    ratio = lambda r: np.max(np.abs(np.asarray(r.dyn.qdd[:, model.leg_dofs])) / np.asarray(model.qdd_max))  # noqa: E731
+    base, cam = run(p, "baseline"), run(p, "cam")
+    assert ratio(base) > 1.2
+    assert ratio(cam) <= 1.0 + 1e-2
+    assert np.all(np.asarray(cam.qp_status) == 1)
+    cop = planner.multibody_cop(cam.plan, cam.dyn.cam_rate, model.mass)
+    assert np.max(np.abs(np.asarray(cop[:, :2] - cam.plan.P[:, :2])).mean(0)) < 1e-5
+    assert np.asarray(cam.delta)[-1] < 1e-4
+    with pytest.raises(ValueError, match="method"):
+        planner.plan_cam(model, p, ST, method="fancy")

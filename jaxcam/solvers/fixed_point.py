@@ -49,6 +49,7 @@ class FixedPointIteration:
 
     fun: Callable
     max_iter: int = 10
+    distance: Callable | None = None  # (x_new, x) -> scalar; default: inf-norm over all leaves
     diff: str = "none"
     adjoint_iters: int = 100
     adjoint_tol: float = 1e-12
@@ -58,6 +59,9 @@ class FixedPointIteration:
             raise ValueError(f"FixedPointIteration.diff = {self.diff!r}: allowed 'none', 'unroll', 'implicit'")
         if int(self.max_iter) < 0:
             raise ValueError(f"FixedPointIteration.max_iter = {self.max_iter}: must be >= 0")
+
+    def _dist(self, a, b):
+        return _tree_inf_norm(a, b) if self.distance is None else self.distance(a, b)
 
     def _aux_zeros(self, x0, theta):
         shapes = jax.eval_shape(self.fun, x0, theta)[1]
@@ -74,7 +78,7 @@ class FixedPointIteration:
         def body(c):
             x, _, it, _, hist = c
             x_new, aux = self.fun(x, theta)
-            d = _tree_inf_norm(x_new, x)
+            d = self._dist(x_new, x)
             return x_new, aux, it + 1, d <= tol, hist.at[it].set(d)
 
         init = (x0, self._aux_zeros(x0, theta), jnp.zeros((), jnp.int32), jnp.asarray(False), hist0)
@@ -87,7 +91,7 @@ class FixedPointIteration:
         def step(c, k):
             x, aux, it, done = c
             x_new, aux_new = self.fun(x, theta)
-            d = _tree_inf_norm(x_new, x)
+            d = self._dist(x_new, x)
             keep = lambda new, old: jax.tree_util.tree_map(lambda a, b: jnp.where(done, b, a), new, old)  # noqa: E731
             x_out = keep(x_new, x)
             aux_out = keep(aux_new, aux)

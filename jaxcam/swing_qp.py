@@ -1,0 +1,207 @@
+"""The swing-leg waypoint QP of eq. (21) with the constraints (22) and (23).
+
+One QP per swing phase, over the interior knots of W (eq. 13): 3 (n_sw - 2)
+x 6 variables (54 for n_sw = 5), flattened row-major (w[6 r + d] is row r,
+coordinate d of the interior block). Everything is linear in w through the
+spline rows of eq. (14) and the quantities computeIKwithCMM returned at the
+phase's eCMP waypoints (eq. 17), linearised at the current iterate as
+Algorithm 1 does:
+
+* task-space CMM A_l_bar = A_l J^-1 and its rate
+  A_l_bar_dot = A_l_dot J^-1 - A_l J^-1 J_dot J^-1; their swing-foot columns
+  B, B_dot, the rest known from the current trajectory (eqs. 19, 20);
+* the swing task velocity s = M x_sw_dot with M = diag(I3, E(rpy)) (Euler
+  rates to the world angular velocity, E frozen at the current angles, the
+  E_dot rpy_dot term frozen too);
+* joint velocities (23): q_dot = J^-1 x_task_dot, the swing columns
+  G = [J^-1]_{legs, sw}; joint accelerations (the time derivative of 23):
+  q_ddot = G s_dot + H s + const with H = -[J^-1 J_dot J^-1]_{legs, sw}.
+
+Cost (21), squared weighted norms summed over the phase's waypoints:
+Q1 |L_c - L_c^d|^2 + Q2 |L_c_dot - L_c_dot^d|^2 + Q3 |x_sw_dot|^2 + Q4 |x_sw_ddot|^2.
+Constraints, at the phase's interior waypoints and at the midpoints between
+them (limits only at the waypoints let spikes through between them, the
+notes measured 1.75x): the Cartesian box (22) around the default swing with
+the sole above the ground, and |q_dot| <= q_dot_max, |q_ddot| <= q_ddot_max on
+both legs' joints. The endpoints of the swing are fixed (lift-off and
+touch-down poses at rest).
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from jaxcam import swing
+from jaxcam.rotations import euler_rate_matrix
+from jaxcam.solvers import ADMM, QP, ADMMSettings, QPSolution
+
+
+class SwingWeights(NamedTuple):
+    """Q1 to Q4 of eq. (21), diagonal (traced).
+
+    Defaults measured on Talos (2 x 0.3 m steps, t_ss 0.7 s): with the CAM
+    weighted as heavily as the swing speed (Q1 = 1, Q4 = 1e-3) Algorithm 1's
+    swing updates grew from one iteration to the next (the QP's model keeps
+    A_l_bar and J fixed while the IK configuration moves with W); with these
+    the change falls ~10x per iteration.
+    """
+
+    Q1: jax.Array = (0.01, 0.01, 0.01)  # CAM, (kg m^2/s)^-2
+    Q2: jax.Array = (1e-3, 1e-3, 1e-3)  # CAM rate, (N m)^-2
+    Q3: jax.Array = (1.0, 1.0, 1.0, 0.1, 0.1, 0.1)  # swing velocity (x y z roll pitch yaw), (m/s)^-2, (rad/s)^-2
+    Q4: jax.Array = (0.1, 0.1, 0.1, 0.01, 0.01, 0.01)  # swing acceleration
+
+
+class SwingBounds(NamedTuple):
+    """Cartesian box (22) around the default swing, per coordinate (traced)."""
+
+    below: jax.Array = (0.10, 0.10, 0.02, 0.15, 0.15, 0.15)  # m / rad the swing may go below the default
+    above: jax.Array = (0.10, 0.10, 0.05, 0.15, 0.15, 0.15)  # and above
+
+
+class PhaseData(NamedTuple):
+    """computeIKwithCMM outputs at the n_p eCMP waypoints of one swing phase."""
+
+    tau: jax.Array  # (n_p,) time since lift-off
+    J: jax.Array  # (n_p, k, nv)
+    J_dot: jax.Array
+    A_l: jax.Array  # (n_p, 3, nv)
+    A_l_dot: jax.Array
+    qd: jax.Array  # (n_p, nv)
+    qdd: jax.Array
+    cam: jax.Array  # (n_p, 3)
+    cam_rate: jax.Array
+    cam_ref: jax.Array  # (n_p, 3) L_c^d
+    cam_rate_ref: jax.Array
+
+
+class SwingQPResult(NamedTuple):
+    W: jax.Array  # (3 n_sw, 6) optimised waypoints
+    cam: jax.Array  # (n_p, 3) L_c predicted by the QP's linear model (eq. 19)
+    cam_rate: jax.Array  # (n_p, 3) L_c_dot predicted (eq. 20)
+    qd_pred: jax.Array  # (n_s, n_legs) joint velocities at the constraint samples
+    qdd_pred: jax.Array
+    qp: QPSolution
+
+
+def _rows_affine(R, W, interior):
+    """x(w) = C w + c for a spline row R (3 n_sw,): C (6, n_int 6), c (6,)."""
+    R_int, R_fix = R[interior], R[~interior]
+    W_fix = W[~interior]
+    return jnp.kron(R_int[None, :], jnp.eye(6, dtype=W.dtype)), R_fix @ W_fix
+
+
+def _sample_terms(data_i, W, knots, interior, sw_cols, legs):
+    """Per-sample linear pieces (one waypoint)."""
+    tau, J, J_dot, A_l, A_l_dot, qd, qdd = data_i
+    Jinv = jnp.linalg.inv(J)
+    Abar = A_l @ Jinv
+    JJJ = Jinv @ J_dot @ Jinv
+    Abar_dot = A_l_dot @ Jinv - A_l @ JJJ
+    P, V, A = swing.quintic_rows(tau, knots)
+    X, Xd, Xdd = P @ W, V @ W, A @ W
+    E, E_dot = jax.jvp(euler_rate_matrix, (X[3:],), (Xd[3:],))
+    M = jnp.zeros((6, 6), W.dtype).at[:3, :3].set(jnp.eye(3)).at[3:, 3:].set(E)
+    edr = jnp.concatenate([jnp.zeros(3, W.dtype), E_dot @ Xd[3:]])  # frozen E_dot rpy_dot
+    return dict(
+        B=Abar[:, sw_cols], Bd=Abar_dot[:, sw_cols], G=Jinv[legs][:, sw_cols], H=-JJJ[legs][:, sw_cols],
+        M=M, edr=edr, s=M @ Xd, sd=M @ Xdd + edr, qd=qd[legs], qdd=qdd[legs], X=X,
+    )
+
+
+def build_swing_qp(data: PhaseData, W: jax.Array, W_default: jax.Array, T_sw, floor_z, side,
+                   legs: jax.Array, qd_max: jax.Array, qdd_max: jax.Array,
+                   weights: SwingWeights, bounds: SwingBounds):
+    """The QP of eq. (21) for one swing phase; returns (QP, helpers for the result)."""
+    n_sw = W.shape[0] // 3
+    interior = swing.interior_mask(n_sw)
+    knots = swing.knot_times(T_sw, n_sw)
+    sw_cols = jnp.where(side, 12, 6) + jnp.arange(6)  # side: False left, True right (traced)
+    Q1, Q2, Q3, Q4 = (jnp.asarray(q, W.dtype) for q in weights)
+    per = jax.vmap(lambda *a: _sample_terms(a, W, knots, interior, sw_cols, legs))(
+        data.tau, data.J, data.J_dot, data.A_l, data.A_l_dot, data.qd, data.qdd
+    )
+
+    def affine_at(tau):
+        P, V, A = swing.quintic_rows(tau, knots)
+        return _rows_affine(P, W, interior), _rows_affine(V, W, interior), _rows_affine(A, W, interior)
+
+    (CP, cP), (CV, cV), (CA, cA) = jax.vmap(affine_at)(data.tau)
+
+    # --- cost (21) at the phase's waypoints --------------------------------
+    B, Bd, M = per["B"], per["Bd"], per["M"]
+    BM, BdM = B @ M, Bd @ M
+    L_chi = data.cam - jnp.einsum("nij,nj->ni", B, per["s"])
+    Ld_chi = data.cam_rate - jnp.einsum("nij,nj->ni", B, per["sd"]) - jnp.einsum("nij,nj->ni", Bd, per["s"])
+    F_L = BM @ CV
+    f_L = jnp.einsum("nij,nj->ni", BM, cV) + L_chi - data.cam_ref
+    F_Ld = BM @ CA + BdM @ CV
+    f_Ld = (jnp.einsum("nij,nj->ni", BM, cA) + jnp.einsum("nij,nj->ni", B, per["edr"])
+            + jnp.einsum("nij,nj->ni", BdM, cV) + Ld_chi - data.cam_rate_ref)
+
+    def quad(F, f, Q):
+        return jnp.einsum("nia,i,nib->ab", F, Q, F), jnp.einsum("nia,i,ni->a", F, Q, f)
+
+    terms = [quad(F_L, f_L, Q1), quad(F_Ld, f_Ld, Q2), quad(CV, cV, Q3), quad(CA, cA, Q4)]
+    Pm = sum(t[0] for t in terms)
+    qv = sum(t[1] for t in terms)
+    nvar = Pm.shape[0]
+    Pm = 0.5 * (Pm + Pm.T) + 1e-9 * jnp.eye(nvar, dtype=W.dtype)
+
+    # --- constraints at interior waypoints and midpoints ---------------------
+    inner = slice(1, -1)
+    mid = jax.tree_util.tree_map(lambda a: 0.5 * (a[1:] + a[:-1]), per)
+    tau_mid = 0.5 * (data.tau[1:] + data.tau[:-1])
+    samples = jax.tree_util.tree_map(lambda a, b: jnp.concatenate([a[inner], b]), per, mid)
+    tau_s = jnp.concatenate([data.tau[inner], tau_mid])
+    (CPs, cPs), (CVs, cVs), (CAs, cAs) = jax.vmap(affine_at)(tau_s)
+    G, H, Ms = samples["G"], samples["H"], samples["M"]
+    GM, HM = G @ Ms, H @ Ms
+    # velocity rows: q_dot(w) = G M (CV w + cV) + (q_dot_cur - G s_cur)
+    A_v = GM @ CVs
+    c_v = jnp.einsum("nij,nj->ni", GM, cVs) + samples["qd"] - jnp.einsum("nij,nj->ni", G, samples["s"])
+    # acceleration rows: q_ddot(w) = G (M (CA w + cA) + edr) + H M (CV w + cV) + const
+    A_a = GM @ CAs + HM @ CVs
+    c_a = (jnp.einsum("nij,nj->ni", GM, cAs) + jnp.einsum("nij,nj->ni", G, samples["edr"])
+           + jnp.einsum("nij,nj->ni", HM, cVs) + samples["qdd"]
+           - jnp.einsum("nij,nj->ni", G, samples["sd"]) - jnp.einsum("nij,nj->ni", H, samples["s"]))
+    # Cartesian box (22) around the default swing, sole above the floor
+    X_def = jax.vmap(lambda t: swing.quintic_rows(t, knots)[0] @ W_default)(tau_s)
+    lo = X_def - jnp.asarray(bounds.below, W.dtype)
+    hi = X_def + jnp.asarray(bounds.above, W.dtype)
+    lo = lo.at[:, 2].set(jnp.maximum(lo[:, 2], floor_z))
+    n_s, n_l = A_v.shape[0], A_v.shape[1]
+    A_rows = jnp.concatenate([CPs.reshape(-1, nvar), A_v.reshape(-1, nvar), A_a.reshape(-1, nvar)])
+    l_rows = jnp.concatenate([(lo - cPs).reshape(-1), (-qd_max[None] - c_v).reshape(-1),
+                              (-qdd_max[None] - c_a).reshape(-1)])
+    u_rows = jnp.concatenate([(hi - cPs).reshape(-1), (qd_max[None] - c_v).reshape(-1),
+                              (qdd_max[None] - c_a).reshape(-1)])
+    qp = QP(Pm, qv, A_rows, l_rows, u_rows)
+    helpers = dict(F_L=F_L, f_L=f_L + data.cam_ref, F_Ld=F_Ld, f_Ld=f_Ld + data.cam_rate_ref,
+                   A_v=A_v, c_v=c_v, A_a=A_a, c_a=c_a, interior=interior, n_s=n_s, n_l=n_l)
+    return qp, helpers
+
+
+def current_w(W: jax.Array) -> jax.Array:
+    """The QP variables of the current waypoints (interior block, row-major)."""
+    return W[swing.interior_mask(W.shape[0] // 3)].reshape(-1)
+
+
+def solve_swing_qp(data: PhaseData, W, W_default, T_sw, floor_z, side, legs, qd_max, qdd_max,
+                   weights: SwingWeights, bounds: SwingBounds, settings: ADMMSettings,
+                   init: QPSolution | None = None, solver: ADMM = ADMM()) -> SwingQPResult:
+    """Build and solve eq. (21) for one swing phase with our ADMM."""
+    qp, h = build_swing_qp(data, W, W_default, T_sw, floor_z, side, legs, qd_max, qdd_max, weights, bounds)
+    sol = solver.run(qp, settings, init)
+    w = sol.x
+    n_int = int(h["interior"].sum())
+    W_new = W.at[np.flatnonzero(h["interior"])].set(w.reshape(n_int, 6))
+    cam = h["F_L"] @ w + h["f_L"]
+    cam_rate = h["F_Ld"] @ w + h["f_Ld"]
+    qd_pred = h["A_v"] @ w + h["c_v"]
+    qdd_pred = h["A_a"] @ w + h["c_a"]
+    return SwingQPResult(W_new, cam, cam_rate, qd_pred, qdd_pred, sol)
