@@ -89,6 +89,72 @@ def _cmd_dcm(args) -> int:
     return 0
 
 
+def _cmd_plan(args) -> int:
+    """Algorithm 1 on one gait, the 1 kHz whole-body motion, its metrics and plan.npz."""
+    from jaxcam.gait import load_gait
+    from jaxcam.pipeline import run_plan, save_plan_npz
+    from jaxcam.planner import METHODS
+    from jaxcam.robot import RobotConfigError, load_robot
+
+    if args.method not in METHODS:
+        print(f"error: --method {args.method!r}: allowed {', '.join(METHODS)}", file=sys.stderr)
+        return 2
+    try:
+        st, params, _ = load_gait(args.gait, parse_sets(args.set))
+        robot = load_robot(args.robot)
+    except (ValueError, RobotConfigError) as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
+    out = run_plan(robot, st, params, method=args.method, max_iter=args.max_iter)
+    path = save_plan_npz(args.out, robot, out)
+    if args.plot:
+        from jaxcam.plots import plot_plan
+
+        plot_plan(path, args.plot)
+    if args.json:
+        print(json.dumps(out.metrics))
+        return 0
+    m = out.metrics
+    print(
+        f"{robot.name}, {args.method}: CoP error mean x {1e3 * m['cop_err_mean_x']:.3f} mm, y {1e3 * m['cop_err_mean_y']:.3f}"
+        f" mm (max {1e3 * m['cop_err_max_x']:.2f} / {1e3 * m['cop_err_max_y']:.2f}), CoP margin {1e3 * m['cop_margin_min']:.1f}"
+        f" mm, qdot/qdot_max {m['qdot_ratio_max']:.3f}, qddot/qddot_max {m['qddot_ratio_max']:.3f},"
+        f" {m['iterations']} iterations (converged {m['converged']}), plan {m['plan_seconds']:.2f} s"
+        f" + compile {m['compile_seconds']:.1f} s; wrote {path}"
+    )
+    return 0
+
+
+def _cmd_bench(args) -> int:
+    """Steady-state plans/s of Algorithm 1 on a jittered batch of one gait."""
+    from jaxcam.bench import bench_planner
+    from jaxcam.gait import load_gait
+    from jaxcam.planner import METHODS
+    from jaxcam.robot import RobotConfigError, load_robot
+
+    if args.method not in METHODS:
+        print(f"error: --method {args.method!r}: allowed {', '.join(METHODS)}", file=sys.stderr)
+        return 2
+    if args.batch < 1:
+        print(f"error: --batch {args.batch}: must be >= 1", file=sys.stderr)
+        return 2
+    try:
+        st, params, _ = load_gait(args.gait, parse_sets(args.set))
+        robot = load_robot(args.robot)
+    except (ValueError, RobotConfigError) as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
+    r = bench_planner(robot, st, params, batch=args.batch, method=args.method, max_iter=args.max_iter)
+    if args.json:
+        print(json.dumps(r))
+        return 0
+    stages = ", ".join(f"{k} {v:.2f}" for k, v in r["stage_ms_per_plan_per_iteration"].items())
+    print(f"{r['robot']} {r['method']}, batch {r['batch']}, {r['waypoints']} waypoints, {r['iterations']} iterations: "
+          f"{r['plans_per_second']:.1f} plans/s ({r['ms_per_plan']:.2f} ms/plan), compile {r['compile_seconds']:.1f} s; "
+          f"stages ms/plan/iteration: {stages}; peak RSS {r['peak_rss_mb']:.0f} MB ({r['anchor']})")
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="jaxcam", description=__doc__)
     sub = p.add_subparsers(dest="cmd", required=True)
@@ -100,6 +166,25 @@ def build_parser() -> argparse.ArgumentParser:
     d.add_argument("--out", default="results/dcm", help="output folder")
     d.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="override a gait field")
     d.set_defaults(func=_cmd_dcm)
+    pl = sub.add_parser("plan", help="CAM-aware plan of one gait (Algorithm 1), validated at 1 kHz")
+    pl.add_argument("gait", help="gait YAML, e.g. configs/gaits/paper_flat_walk.yaml")
+    pl.add_argument("--robot", default="talos", help="built-in robot name or robot YAML")
+    pl.add_argument("--method", default="cam", help="baseline | ecmp | swing | cam")
+    pl.add_argument("--max-iter", type=int, default=5, help="Algorithm 1 iterations at most")
+    pl.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="override a gait field")
+    pl.add_argument("--out", default="results/plan.npz", help="plan.npz path")
+    pl.add_argument("--plot", metavar="DIR", help="write the plan's figures into DIR")
+    pl.add_argument("--json", action="store_true", help="print the metrics as one JSON object")
+    pl.set_defaults(func=_cmd_plan)
+    b = sub.add_parser("bench", help="plans/s of Algorithm 1 (compile apart, stage breakdown)")
+    b.add_argument("gait", help="gait YAML, e.g. configs/gaits/paper_timing_case.yaml")
+    b.add_argument("--robot", default="talos")
+    b.add_argument("--batch", type=int, default=1)
+    b.add_argument("--method", default="cam", help="baseline | ecmp | swing | cam")
+    b.add_argument("--max-iter", type=int, default=2, help="Algorithm 1 iterations (run exactly)")
+    b.add_argument("--set", action="append", default=[], metavar="KEY=VALUE")
+    b.add_argument("--json", action="store_true")
+    b.set_defaults(func=_cmd_bench)
     return p
 
 

@@ -47,3 +47,66 @@ def plot_dcm_plan(plan, dense, t_dense, out: Path, sole_half_size=(0.11, 0.067))
         fig.savefig(p, dpi=120)
     plt.close(fig)
     return paths
+
+
+def _swing_xz(W, t_ss, n=200):
+    from jaxcam import swing
+
+    knots = swing.knot_times(t_ss, W.shape[0] // 3)
+    P = np.asarray(swing.sample_matrices(np.linspace(0.0, t_ss, n), knots)[0])
+    X = P @ W
+    return X[:, 0], X[:, 2]
+
+
+def plot_plan(npz_path, out_dir) -> list[Path]:
+    """The paper's figures for one plan.npz: eCMP offsets (Fig. 3), CoP error
+    (Fig. 4), CAM rate and its waypoints (Fig. 5), swing in the xz plane,
+    default against optimised (Fig. 8), leg joint speeds against limits (Fig. 9)."""
+    d = np.load(npz_path)
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    t, tw = d["t"], d["waypoint_t"]
+    ss = (d["support"] == 1) | (d["support"] == 2)
+    fig, ax = plt.subplots(3, 2, figsize=(12, 10))
+    a = ax[0, 0]
+    a.plot(tw, 1e3 * d["delta_ecmp"][:, 0], "o-", ms=3, label="x")
+    a.plot(tw, 1e3 * d["delta_ecmp"][:, 1], "o-", ms=3, label="y")
+    a.set(title="eCMP offsets (Fig. 3)", xlabel="t [s]", ylabel="Delta e [mm]")
+    a.legend()
+    a = ax[0, 1]
+    err = 1e3 * (d["cop_multibody"][:, :2] - d["cop_ref"][:, :2])
+    for k, lab in enumerate("xy"):
+        a.plot(t, np.where(ss, err[:, k], np.nan), label=f"{lab} (single support)")
+    a.set(title="multi-body CoP error, eq. (6) (Fig. 4)", xlabel="t [s]", ylabel="p_mb - p [mm]")
+    a.legend()
+    a = ax[1, 0]
+    a.plot(t, d["cam_rate_multibody"][:, 1], label="multi-body")
+    i = np.clip(np.searchsorted(t, tw), 0, len(t) - 1)
+    a.plot(tw, d["cam_rate_multibody"][i, 1], "o", ms=3, label="at the waypoints")
+    a.set(title="CAM rate about y (Fig. 5)", xlabel="t [s]", ylabel="l_c_dot_y [N m]")
+    a.legend()
+    a = ax[1, 1]
+    for k in range(d["swing_waypoints"].shape[0]):
+        x0, z0 = _swing_xz(d["swing_waypoints_default"][k], float(d["t_ss"]))
+        x1, z1 = _swing_xz(d["swing_waypoints"][k], float(d["t_ss"]))
+        a.plot(x0, 1e2 * z0, "k--", lw=1, label="default (Sec. III)" if k == 0 else None)
+        a.plot(x1, 1e2 * z1, lw=1.5, label="optimised" if k == 0 else None)
+    a.set(title="swing foot, xz plane (Fig. 8)", xlabel="x [m]", ylabel="z [cm]")
+    a.legend()
+    a = ax[2, 0]
+    qv = d["qvel"][:, d["leg_dofs"]] / d["qvel_max_legs"][None]
+    a.plot(t, qv[:, :6], lw=1)
+    a.axhline(1.0, color="r", ls="--")
+    a.axhline(-1.0, color="r", ls="--")
+    a.set(title="left leg joint speed / limit (Fig. 9)", xlabel="t [s]", ylabel="q_dot / q_dot_max")
+    a = ax[2, 1]
+    a.plot(t, qv[:, 6:], lw=1)
+    a.axhline(1.0, color="r", ls="--")
+    a.axhline(-1.0, color="r", ls="--")
+    a.set(title="right leg joint speed / limit (Fig. 9)", xlabel="t [s]", ylabel="q_dot / q_dot_max")
+    fig.tight_layout()
+    paths = [out / "plan.png", out / "plan.svg"]
+    for p in paths:
+        fig.savefig(p, dpi=120)
+    plt.close(fig)
+    return paths

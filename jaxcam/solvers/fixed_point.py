@@ -36,6 +36,7 @@ class FixedPointResult(NamedTuple):
     iterations: jax.Array  # evaluations of fun done
     converged: jax.Array  # bool: |x_{k+1} - x_k|_inf <= tol
     delta: jax.Array  # (max_iter,) |x_{k+1} - x_k|_inf per iteration, NaN after the last
+    history: Any = None  # with keep_history: x_1 .. x_max_iter stacked (leading axis max_iter), x_k frozen after the last
 
 
 def _tree_inf_norm(a, b) -> jax.Array:
@@ -53,6 +54,7 @@ class FixedPointIteration:
     diff: str = "none"
     adjoint_iters: int = 100
     adjoint_tol: float = 1e-12
+    keep_history: bool = False  # record every iterate (Fig. 3 of the paper: offsets per iteration)
 
     def __post_init__(self):
         if self.diff not in ("none", "unroll", "implicit"):
@@ -69,21 +71,32 @@ class FixedPointIteration:
 
     def _loop(self, x0, theta, tol):
         """while_loop version (forward only)."""
-        hist0 = jnp.full((max(self.max_iter, 1),), jnp.nan)
+        n = max(self.max_iter, 1)
+        hist0 = jnp.full((n,), jnp.nan)
+        xs0 = jax.tree_util.tree_map(lambda a: jnp.broadcast_to(a, (n,) + jnp.shape(a)), x0) if self.keep_history else ()
 
         def cond(c):
-            _, _, it, done, _ = c
+            _, _, it, done, _, _ = c
             return (~done) & (it < self.max_iter)
 
         def body(c):
-            x, _, it, _, hist = c
+            x, _, it, _, hist, xs = c
             x_new, aux = self.fun(x, theta)
             d = self._dist(x_new, x)
-            return x_new, aux, it + 1, d <= tol, hist.at[it].set(d)
+            if self.keep_history:
+                later = jnp.arange(n) >= it  # this and the later rows: frozen at the last iterate
 
-        init = (x0, self._aux_zeros(x0, theta), jnp.zeros((), jnp.int32), jnp.asarray(False), hist0)
-        x, aux, it, done, hist = jax.lax.while_loop(cond, body, init)
-        return FixedPointResult(x, aux, it, done, hist[: self.max_iter])
+                def put(h, v):
+                    mask = later.reshape((n,) + (1,) * jnp.ndim(v))
+                    return jnp.where(mask, v[None], h)
+
+                xs = jax.tree_util.tree_map(put, xs, x_new)
+            return x_new, aux, it + 1, d <= tol, hist.at[it].set(d), xs
+
+        init = (x0, self._aux_zeros(x0, theta), jnp.zeros((), jnp.int32), jnp.asarray(False), hist0, xs0)
+        x, aux, it, done, hist, xs = jax.lax.while_loop(cond, body, init)
+        history = jax.tree_util.tree_map(lambda h: h[: self.max_iter], xs) if self.keep_history else None
+        return FixedPointResult(x, aux, it, done, hist[: self.max_iter], history)
 
     def _scan(self, x0, theta, tol):
         """Masked lax.scan over max_iter steps (reverse-differentiable)."""
@@ -99,7 +112,7 @@ class FixedPointIteration:
 
         init = (x0, self._aux_zeros(x0, theta), jnp.zeros((), jnp.int32), jnp.asarray(False))
         (x, aux, it, done), hist = jax.lax.scan(step, init, jnp.arange(self.max_iter))
-        return FixedPointResult(x, aux, it, done, hist)
+        return FixedPointResult(x, aux, it, done, hist, None)
 
     def run(self, x0, theta, tol=1e-6) -> FixedPointResult:
         tol = jnp.asarray(tol)

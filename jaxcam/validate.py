@@ -1,0 +1,113 @@
+"""Dense whole-body motion of a plan and its multi-body validation (Fig. 4).
+
+The planned task trajectory (CoM from the closed form, feet from the swing
+waypoints W, base and free joints) is tracked by IK at every sample of a
+dense grid (1 kHz by default), each solve warm-started from the previous
+sample. From q, q_dot, q_ddot: the CAM rate of the multi-body model
+(A_l q_ddot + A_l_dot q_dot), and with the CoM acceleration the CoP of
+eq. (6) on the contact plane. The metrics of Section VI / Fig. 4:
+CoP error p_mb - p over single support (mean of |error| and max, x and y),
+the CoP's margin to the stance sole's edges, max |q_dot| / q_dot_max and
+|q_ddot| / q_ddot_max per leg joint, IK residual.
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from jaxcam import dcm, gait
+from jaxcam.planner import CAMPlan, PlannerModel, compute_ik_with_cmm, task_point
+from jaxcam.rotations import rz
+
+
+class DenseMotion(NamedTuple):
+    t: jax.Array  # (N,)
+    qpos: jax.Array  # (N, nq) MuJoCo layout
+    qvel: jax.Array  # (N, nv)
+    qacc: jax.Array  # (N, nv)
+    support: jax.Array  # (N,) 0 double, 1 left, 2 right, 3 flight
+    com: jax.Array  # (N, 3) planned (= realised) CoM
+    com_acc: jax.Array
+    cop_ref: jax.Array  # (N, 3) desired CoP p(t)
+    ecmp_ref: jax.Array  # (N, 3) eCMP, linear between waypoints
+    cop: jax.Array  # (N, 3) multi-body CoP, eq. (6)
+    cam: jax.Array  # (N, 3)
+    cam_rate: jax.Array  # (N, 3)
+    ik_residual: jax.Array  # (N,)
+    ik_converged: jax.Array
+
+
+def _interp(t, T, Y):
+    i = dcm.segment_index(T, t)
+    s = ((t - T[i]) / jnp.where(T[i + 1] > T[i], T[i + 1] - T[i], 1.0))[:, None]
+    return Y[i] + s * (Y[i + 1] - Y[i])
+
+
+def dense_motion(model: PlannerModel, p: gait.GaitParams, st: gait.GaitStructure, cp: CAMPlan,
+                 times: jax.Array) -> DenseMotion:
+    """IK tracking of the planned task trajectory at ``times`` (a scan, warm starts)."""
+    plan = cp.plan
+    c = dcm.evaluate(plan, times)
+
+    def step(q_prev, i):
+        tp = task_point(model, p, st, cp.W, c.x[i], c.xd[i], c.xdd[i], times[i])
+        wd = compute_ik_with_cmm(model, tp, q_prev)
+        return wd.q, (wd.q, wd.qd, wd.qdd, wd.cam, wd.cam_rate, wd.ik_residual, wd.ik_converged)
+
+    _, (q, qd, qdd, cam, cam_rate, res, ok) = jax.lax.scan(step, cp.dyn.q[0], jnp.arange(times.shape[0]))
+    support = jnp.asarray(gait.support_of_segments(st))[dcm.segment_index(plan.t, times)]
+    cop_ref = _interp(times, plan.t, plan.P)
+    z0 = cop_ref[:, 2]
+    f = model.mass * (c.xdd + jnp.array([0.0, 0.0, gait.GRAVITY]))  # eq. (5): m (x_ddot - g)
+    x_c = c.x.at[:, 2].add(-z0)
+    cop = jax.vmap(dcm.cop_from_wrench)(x_c, f, cam_rate).at[:, 2].add(z0)
+    return DenseMotion(times, q, qd, qdd, support, c.x, c.xdd, cop_ref, _interp(times, plan.t, plan.E), cop, cam,
+                       cam_rate, res, ok)
+
+
+def stance_sole(p: gait.GaitParams, st: gait.GaitStructure, t: jax.Array):
+    """Centre (N, 3) and yaw (N,) of the stance sole at times t in single support
+    (the foothold the CoP must stay on)."""
+    fs = gait.footsteps(p, st)
+    table = gait.phase_table(p, st)
+    centre = jnp.broadcast_to(fs.pos[0], t.shape + (3,))
+    yaw = jnp.zeros_like(t)
+    for ph in table:
+        if ph.kind == "ss":
+            k = ph.step  # stance on F_{k-1} = pos[k]
+            inside = (t >= ph.start) & (t <= ph.start + ph.duration)
+            centre = jnp.where(inside[:, None], fs.pos[k], centre)
+            yaw = jnp.where(inside, fs.yaw[k], yaw)
+    return centre, yaw
+
+
+def metrics(model: PlannerModel, p: gait.GaitParams, st: gait.GaitStructure, m: DenseMotion,
+            sole_half: np.ndarray) -> dict[str, jax.Array]:
+    """Fig. 4 numbers over single support, plus limits and IK (jittable)."""
+    ss = (m.support == gait.SUPPORT_LEFT) | (m.support == gait.SUPPORT_RIGHT)
+    w = ss.astype(m.t.dtype)
+    n = jnp.maximum(w.sum(), 1.0)
+    err = jnp.abs(m.cop[:, :2] - m.cop_ref[:, :2])
+    centre, yaw = stance_sole(p, st, m.t)
+    local = jnp.einsum("nji,nj->ni", jax.vmap(rz)(yaw)[:, :2, :2], m.cop[:, :2] - centre[:, :2])
+    margin = jnp.min(jnp.asarray(sole_half)[None] - jnp.abs(local), axis=1)
+    legs = model.leg_dofs
+    qd_ratio = jnp.max(jnp.abs(m.qvel[:, legs]) / model.qd_max[None], axis=0)
+    qdd_ratio = jnp.max(jnp.abs(m.qacc[:, legs]) / model.qdd_max[None], axis=0)
+    return {
+        "cop_err_mean_x": jnp.sum(w * err[:, 0]) / n,
+        "cop_err_mean_y": jnp.sum(w * err[:, 1]) / n,
+        "cop_err_max_x": jnp.max(jnp.where(ss, err[:, 0], 0.0)),
+        "cop_err_max_y": jnp.max(jnp.where(ss, err[:, 1], 0.0)),
+        "cop_margin_min": jnp.min(jnp.where(ss, margin, jnp.inf)),
+        "qdot_ratio_max": jnp.max(qd_ratio),
+        "qddot_ratio_max": jnp.max(qdd_ratio),
+        "qdot_ratio_per_joint": qd_ratio,
+        "qddot_ratio_per_joint": qdd_ratio,
+        "ik_residual_max": jnp.max(m.ik_residual),
+        "ik_converged": jnp.all(m.ik_converged),
+    }
