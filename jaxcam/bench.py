@@ -72,7 +72,11 @@ def bench_planner(robot, st: gait.GaitStructure, p: gait.GaitParams, batch: int 
         return jax.vmap(one)(pb, plan, W)
 
     def stage_cmm(q, qd):
-        return jax.vmap(jax.vmap(lambda a, b: task_terms(model.tree, a, b, model.spec.sole_sites).A_G_dot))(q, qd)
+        # one flat vmap over (batch x waypoints): a nested vmap of task_terms hit an XLA
+        # algebraic-simplifier RET_CHECK at batch 256 (jaxlib 0.10.2)
+        flat = lambda a: a.reshape((-1,) + a.shape[2:])  # noqa: E731
+        f = jax.vmap(lambda a, b: task_terms(model.tree, a, b, model.spec.sole_sites).A_G_dot)
+        return f(flat(q), flat(qd))
 
     def stage_qp(pb, plan, dyn, W):
         L, Ld = gait.cam_waypoints(st)

@@ -92,7 +92,7 @@ def _cmd_dcm(args) -> int:
 def _cmd_plan(args) -> int:
     """Algorithm 1 on one gait, the 1 kHz whole-body motion, its metrics and plan.npz."""
     from jaxcam.gait import load_gait
-    from jaxcam.pipeline import run_plan, save_plan_npz
+    from jaxcam.pipeline import per_iteration_cop, run_plan, save_plan_npz
     from jaxcam.planner import METHODS
     from jaxcam.robot import RobotConfigError, load_robot
 
@@ -106,7 +106,8 @@ def _cmd_plan(args) -> int:
         print(f"error: {e}", file=sys.stderr)
         return 2
     out = run_plan(robot, st, params, method=args.method, max_iter=args.max_iter)
-    path = save_plan_npz(args.out, robot, out)
+    extra = per_iteration_cop(robot, st, params, out) if args.plot else None  # Figs. 3 and 4 per iteration
+    path = save_plan_npz(args.out, robot, out, extra)
     if args.plot:
         from jaxcam.plots import plot_plan
 

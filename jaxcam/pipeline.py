@@ -47,6 +47,31 @@ def hermite_cam(t_w, L, Ld, tq):
     return out.at[:, 2].set(0.0)
 
 
+def per_iteration_cop(robot, st, p, out: "PlanOutput", rate_hz: float = 1000.0) -> dict:
+    """Fig. 3 and 4 per iteration: the offsets and the dense multi-body CoP error of
+    iteration 0 (the baseline) to the last, each validated at 1 kHz (vmapped)."""
+    model = planner.planner_model(robot)
+    cp = out.cam_plan
+    n = int(cp.iterations)
+    times = jnp.asarray(dcm.dense_times(p, st, rate_hz))
+    W0 = jnp.asarray(out.W_default)
+    deltas = jnp.concatenate([jnp.zeros((1,) + cp.delta_e_xy.shape), cp.delta_history[:n]])
+    Ws = jnp.concatenate([W0[None], cp.W_history[:n]])
+
+    @jax.jit
+    def errs(deltas, Ws):
+        def one(d, W):
+            m = validate.dense_motion_of(model, p, st, dcm.plan_dcm(p, st, d), W, cp.dyn.q[0], times)
+            ss = (m.support == gait.SUPPORT_LEFT) | (m.support == gait.SUPPORT_RIGHT)
+            e = m.cop[:, :2] - m.cop_ref[:, :2]
+            return jnp.where(ss[:, None], e, jnp.nan)
+        return jax.lax.map(lambda a: one(*a), (deltas, Ws))
+
+    e = np.asarray(errs(deltas, Ws))
+    return {"delta_ecmp_per_iteration": np.asarray(deltas), "cop_err_per_iteration": e,
+            "cop_err_mean_per_iteration": np.nanmean(np.abs(e), axis=1)}
+
+
 def run_plan(robot, st: gait.GaitStructure, p: gait.GaitParams, method: str = "cam", max_iter: int = 5,
              settings: planner.PlannerSettings | None = None, rate_hz: float = 1000.0) -> PlanOutput:
     model = planner.planner_model(robot)
@@ -75,7 +100,7 @@ def run_plan(robot, st: gait.GaitStructure, p: gait.GaitParams, method: str = "c
     return PlanOutput(cp, m, metrics, np.asarray(cam_ref), t1 - t0, t2 - t1, W_default, float(p.t_ss))
 
 
-def save_plan_npz(path: str | Path, robot, out: PlanOutput) -> Path:
+def save_plan_npz(path: str | Path, robot, out: PlanOutput, extra: dict | None = None) -> Path:
     """plan.npz: the self-contained model, the 1 kHz whole-body motion and the references."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
@@ -96,5 +121,6 @@ def save_plan_npz(path: str | Path, robot, out: PlanOutput) -> Path:
         leg_dofs=np.asarray(robot.leg_dof_idx).reshape(-1),
         qvel_max_legs=np.asarray(robot.qvel_max)[np.asarray(robot.leg_dof_idx).reshape(-1)],
         t_ss=np.asarray(out.t_ss), metrics_json=np.array(__import__("json").dumps(out.metrics)),
+        **(extra or {}),
     )
     return path

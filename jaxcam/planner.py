@@ -279,6 +279,8 @@ class CAMPlan(NamedTuple):
     iterations: jax.Array
     converged: jax.Array
     delta: jax.Array  # (max_iter,) change per iteration
+    delta_history: jax.Array  # (max_iter, n_w, 2) offsets after each iteration (frozen after the last)
+    W_history: jax.Array  # (max_iter, n_steps, 3 n_sw, 6)
 
 
 def _swing_update(model, p, st, plan, dyn, W, W_def, s: PlannerSettings, cam_ref, cam_rate_ref, warm=None):
@@ -363,7 +365,7 @@ def plan_cam(model: PlannerModel, p: gait.GaitParams, st: gait.GaitStructure, me
             return jnp.max(jnp.abs(a[0] - b[0]))
         return jnp.max(jnp.abs(a[1] - b[1]))
 
-    fp = FixedPointIteration(T, max_iter=n_iter, distance=distance)
+    fp = FixedPointIteration(T, max_iter=n_iter, distance=distance, keep_history=True)
     res = fp.run((jnp.zeros((n_w, 2)), W0, _cold_start(st, n_sw)), None, s.tol)
     delta, W, _ = res.x
     plan = dcm.plan_dcm(p, st, delta)
@@ -371,4 +373,6 @@ def plan_cam(model: PlannerModel, p: gait.GaitParams, st: gait.GaitStructure, me
     cam_rate_model, status, its = res.aux
     if n_iter == 0:
         cam_rate_model = dyn.cam_rate
-    return CAMPlan(delta, W, plan, dyn, cam_rate_model, status, its, res.iterations, res.converged, res.delta)
+    d_hist, W_hist, _ = res.history
+    return CAMPlan(delta, W, plan, dyn, cam_rate_model, status, its, res.iterations, res.converged, res.delta,
+                   d_hist, W_hist)

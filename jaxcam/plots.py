@@ -67,18 +67,42 @@ def plot_plan(npz_path, out_dir) -> list[Path]:
     out.mkdir(parents=True, exist_ok=True)
     t, tw = d["t"], d["waypoint_t"]
     ss = (d["support"] == 1) | (d["support"] == 2)
-    fig, ax = plt.subplots(3, 2, figsize=(12, 10))
+    fig, ax = plt.subplots(4, 2, figsize=(12, 13))
+    per_it = "delta_ecmp_per_iteration" in d.files
     a = ax[0, 0]
-    a.plot(tw, 1e3 * d["delta_ecmp"][:, 0], "o-", ms=3, label="x")
-    a.plot(tw, 1e3 * d["delta_ecmp"][:, 1], "o-", ms=3, label="y")
-    a.set(title="eCMP offsets (Fig. 3)", xlabel="t [s]", ylabel="Delta e [mm]")
-    a.legend()
+    if per_it:
+        for k, dk in enumerate(d["delta_ecmp_per_iteration"]):
+            a.plot(tw, 1e3 * dk[:, 0], "o-", ms=2, lw=1, label=f"#{k}")
+        a.set(title="eCMP offsets x per iteration (Fig. 3)")
+    else:
+        a.plot(tw, 1e3 * d["delta_ecmp"][:, 0], "o-", ms=3, label="x")
+        a.plot(tw, 1e3 * d["delta_ecmp"][:, 1], "o-", ms=3, label="y")
+        a.set(title="eCMP offsets (Fig. 3)")
+    a.set(xlabel="t [s]", ylabel="Delta e [mm]")
+    a.legend(fontsize=7)
     a = ax[0, 1]
-    err = 1e3 * (d["cop_multibody"][:, :2] - d["cop_ref"][:, :2])
-    for k, lab in enumerate("xy"):
-        a.plot(t, np.where(ss, err[:, k], np.nan), label=f"{lab} (single support)")
-    a.set(title="multi-body CoP error, eq. (6) (Fig. 4)", xlabel="t [s]", ylabel="p_mb - p [mm]")
-    a.legend()
+    if per_it:
+        for k, ek in enumerate(d["cop_err_per_iteration"]):
+            a.plot(t, 1e3 * ek[:, 0], lw=1, label=f"#{k}")
+        a.set(title="multi-body CoP error x per iteration (Fig. 4)")
+    else:
+        err = 1e3 * (d["cop_multibody"][:, :2] - d["cop_ref"][:, :2])
+        for k, lab in enumerate("xy"):
+            a.plot(t, np.where(ss, err[:, k], np.nan), label=f"{lab} (single support)")
+        a.set(title="multi-body CoP error, eq. (6) (Fig. 4)")
+    a.set(xlabel="t [s]", ylabel="p_mb - p [mm]")
+    a.legend(fontsize=7)
+    a = ax[3, 0]
+    if per_it:
+        m = 1e3 * d["cop_err_mean_per_iteration"]
+        a.semilogy(np.arange(len(m)), m[:, 0], "o-", label="x")
+        a.semilogy(np.arange(len(m)), m[:, 1], "o-", label="y")
+        a.legend()
+    a.set(title="mean |CoP error| over single support per iteration (Fig. 4, right)", xlabel="iteration",
+          ylabel="mm")
+    a = ax[3, 1]
+    a.semilogy(np.arange(1, len(d["delta_ecmp_norm"]) + 1), d["delta_ecmp_norm"], "o-")
+    a.set(title="|Delta E_k - Delta E_k-1|_inf (line 21)", xlabel="iteration", ylabel="m")
     a = ax[1, 0]
     a.plot(t, d["cam_rate_multibody"][:, 1], label="multi-body")
     i = np.clip(np.searchsorted(t, tw), 0, len(t) - 1)

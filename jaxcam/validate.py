@@ -50,15 +50,20 @@ def _interp(t, T, Y):
 def dense_motion(model: PlannerModel, p: gait.GaitParams, st: gait.GaitStructure, cp: CAMPlan,
                  times: jax.Array) -> DenseMotion:
     """IK tracking of the planned task trajectory at ``times`` (a scan, warm starts)."""
-    plan = cp.plan
+    return dense_motion_of(model, p, st, cp.plan, cp.W, cp.dyn.q[0], times)
+
+
+def dense_motion_of(model: PlannerModel, p: gait.GaitParams, st: gait.GaitStructure, plan: dcm.DCMPlan,
+                    W: jax.Array, q0: jax.Array, times: jax.Array) -> DenseMotion:
+    """:func:`dense_motion` for any DCM plan and swing waypoints (one iteration's)."""
     c = dcm.evaluate(plan, times)
 
     def step(q_prev, i):
-        tp = task_point(model, p, st, cp.W, c.x[i], c.xd[i], c.xdd[i], times[i])
+        tp = task_point(model, p, st, W, c.x[i], c.xd[i], c.xdd[i], times[i])
         wd = compute_ik_with_cmm(model, tp, q_prev)
         return wd.q, (wd.q, wd.qd, wd.qdd, wd.cam, wd.cam_rate, wd.ik_residual, wd.ik_converged)
 
-    _, (q, qd, qdd, cam, cam_rate, res, ok) = jax.lax.scan(step, cp.dyn.q[0], jnp.arange(times.shape[0]))
+    _, (q, qd, qdd, cam, cam_rate, res, ok) = jax.lax.scan(step, q0, jnp.arange(times.shape[0]))
     support = jnp.asarray(gait.support_of_segments(st))[dcm.segment_index(plan.t, times)]
     cop_ref = _interp(times, plan.t, plan.P)
     z0 = cop_ref[:, 2]

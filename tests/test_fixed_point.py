@@ -88,3 +88,15 @@ def test_bad_options_are_refused():
         FixedPointIteration(_contraction, diff="backprop")
     with pytest.raises(ValueError, match="max_iter"):
         FixedPointIteration(_contraction, max_iter=-1)
+
+
+def test_history_records_every_iterate():
+    fp = FixedPointIteration(_contraction, max_iter=40, keep_history=True)
+    theta = jnp.array([0.3, -0.2])
+    res = jax.jit(fp.run)(jnp.zeros(2), theta, 1e-9)
+    n = int(res.iterations)
+    x = np.zeros(2)
+    for k in range(n):
+        x = 0.5 * np.cos(x) + np.asarray(theta)
+        np.testing.assert_allclose(res.history[k], x, atol=1e-14)
+    np.testing.assert_array_equal(res.history[n:], np.broadcast_to(res.x, (40 - n, 2)))  # frozen after the last

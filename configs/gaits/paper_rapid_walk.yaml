@@ -8,7 +8,11 @@ structure:
   n_settle: 20
   first_swing: right
 params:
-  step_length: 0.46
+  # 0.46 m steps; the last one, which stops the walk, is half: with a full
+  # 0.46 m stopping step the CoM (decelerating to rest) is too far behind the
+  # landing foot for Talos' legs at 0.82 m and the IK is unreachable there
+  # (measured: t = 5.27 s, residual 2 cm).
+  step_length: [0.46, 0.46, 0.46, 0.23]
   step_width: 0.17
   lateral_offset: 0.0
   turn: 0.0
