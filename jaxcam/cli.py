@@ -89,22 +89,33 @@ def _cmd_dcm(args) -> int:
     return 0
 
 
-def _cmd_plan(args) -> int:
-    """Algorithm 1 on one gait, the 1 kHz whole-body motion, its metrics and plan.npz."""
+def _planner_inputs(args):
+    """(robot, structure, params) from --robot, the gait YAML and --set; None after
+    printing the error (the field, the value, the allowed range) for bad input."""
     from jaxcam.gait import load_gait
-    from jaxcam.pipeline import per_iteration_cop, run_plan, save_plan_npz
     from jaxcam.planner import METHODS
     from jaxcam.robot import RobotConfigError, load_robot
 
     if args.method not in METHODS:
         print(f"error: --method {args.method!r}: allowed {', '.join(METHODS)}", file=sys.stderr)
-        return 2
+        return None
     try:
         st, params, _ = load_gait(args.gait, parse_sets(args.set))
         robot = load_robot(args.robot)
     except (ValueError, RobotConfigError) as e:
         print(f"error: {e}", file=sys.stderr)
+        return None
+    return robot, st, params
+
+
+def _cmd_plan(args) -> int:
+    """Algorithm 1 on one gait, the 1 kHz whole-body motion, its metrics and plan.npz."""
+    from jaxcam.pipeline import per_iteration_cop, run_plan, save_plan_npz
+
+    loaded = _planner_inputs(args)
+    if loaded is None:
         return 2
+    robot, st, params = loaded
     out = run_plan(robot, st, params, method=args.method, max_iter=args.max_iter)
     extra = per_iteration_cop(robot, st, params, out) if args.plot else None  # Figs. 3 and 4 per iteration
     path = save_plan_npz(args.out, robot, out, extra)
@@ -129,22 +140,14 @@ def _cmd_plan(args) -> int:
 def _cmd_bench(args) -> int:
     """Steady-state plans/s of Algorithm 1 on a jittered batch of one gait."""
     from jaxcam.bench import bench_planner
-    from jaxcam.gait import load_gait
-    from jaxcam.planner import METHODS
-    from jaxcam.robot import RobotConfigError, load_robot
 
-    if args.method not in METHODS:
-        print(f"error: --method {args.method!r}: allowed {', '.join(METHODS)}", file=sys.stderr)
-        return 2
     if args.batch < 1:
         print(f"error: --batch {args.batch}: must be >= 1", file=sys.stderr)
         return 2
-    try:
-        st, params, _ = load_gait(args.gait, parse_sets(args.set))
-        robot = load_robot(args.robot)
-    except (ValueError, RobotConfigError) as e:
-        print(f"error: {e}", file=sys.stderr)
+    loaded = _planner_inputs(args)
+    if loaded is None:
         return 2
+    robot, st, params = loaded
     r = bench_planner(robot, st, params, batch=args.batch, method=args.method, max_iter=args.max_iter)
     if args.json:
         print(json.dumps(r))
