@@ -54,13 +54,18 @@ def axis_angle_to_mat(axis: jnp.ndarray, angle: jnp.ndarray) -> jnp.ndarray:
 
 
 def quat_integrate(q: jnp.ndarray, omega_body: jnp.ndarray, dt) -> jnp.ndarray:
-    """q * exp(omega_body dt / 2): MuJoCo's free-joint quaternion update."""
-    theta = jnp.linalg.norm(omega_body) * dt
+    """q * exp(omega_body dt / 2): MuJoCo's free-joint quaternion update.
+
+    Smooth at omega = 0 (no norm evaluated at zero), so its derivative there,
+    which implicit differentiation of the IK uses, is finite.
+    """
+    th2 = jnp.dot(omega_body, omega_body) * dt * dt
+    small = th2 < 1e-24
+    theta = jnp.sqrt(jnp.where(small, 1.0, th2))
     half = 0.5 * theta
-    # sin(half)/theta * dt, safe at theta = 0
-    safe = jnp.where(theta > 1e-12, theta, 1.0)
-    scale = jnp.where(theta > 1e-12, jnp.sin(half) / safe * dt, 0.5 * dt)
-    dq = jnp.concatenate([jnp.cos(half)[None], scale * omega_body])
+    scale = jnp.where(small, 0.5 * dt * (1.0 - th2 / 24.0), jnp.sin(half) / theta * dt)
+    cos_half = jnp.where(small, 1.0 - th2 / 8.0, jnp.cos(half))
+    dq = jnp.concatenate([cos_half[None], scale * omega_body])
     return quat_mul(q, dq)
 
 

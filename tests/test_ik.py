@@ -5,6 +5,7 @@ import jax.numpy as jnp
 import mujoco
 import numpy as np
 import pytest
+from jax.test_util import check_grads
 
 from jaxcam import kinematics as kin
 from jaxcam.rotations import axis_angle_to_mat, so3_left_jacobian_inv, so3_log
@@ -118,3 +119,16 @@ def test_so3_log_is_differentiable_at_the_identity():
         jnp.array([1.0, 0.0, 0.0]), w[0]) @ axis_angle_to_mat(jnp.array([0.0, 1.0, 0.0]), w[1]))
     for jac in (jax.jacfwd(f), jax.jacrev(f)):
         np.testing.assert_allclose(jac(jnp.zeros(3)), np.eye(3), atol=1e-12)
+
+
+def test_ik_solution_derivatives_forward_and_reverse(talos, setup):
+    """Implicit differentiation of q* with respect to the targets: forward and
+    reverse mode against central differences of the solver itself."""
+    spec, q_nom, targets, _ = setup
+    w = jnp.asarray(np.random.default_rng(5).normal(size=talos.nq))
+
+    def f(com, sole):
+        t = targets._replace(com=com, sole_pos=targets.sole_pos.at[0].set(sole))
+        return jnp.dot(w, ik.whole_body_ik(talos.kin, spec, q_nom, t, ik.IKSettings(tol=1e-13)).q)
+
+    check_grads(f, (targets.com, targets.sole_pos[0]), order=1, modes=("fwd", "rev"), eps=1e-6, atol=1e-6, rtol=1e-6)

@@ -18,6 +18,7 @@ with Jacobian J_l(e)^-1 J_omega (exact, not the small-angle approximation).
 
 from __future__ import annotations
 
+import functools
 from typing import Callable, NamedTuple
 
 import jax
@@ -162,10 +163,46 @@ def whole_body_residual(tree: kin.KinTree, spec: TaskSpec, q: jax.Array, t: Pose
 def whole_body_ik(
     tree: kin.KinTree, spec: TaskSpec, q0: jax.Array, targets: PoseTargets, settings: IKSettings | None = None
 ) -> IKResult:
-    """IK of eq. (17) at one waypoint from q0 (warm start: the previous waypoint's q)."""
+    """IK of eq. (17) at one waypoint from q0 (warm start: the previous waypoint's q).
+
+    Differentiable in forward and reverse mode by the implicit function
+    theorem (:func:`_ik_solution_jvp`), not through the LM iterations.
+    """
+    s = IKSettings() if settings is None else settings
+    return _ik_solve(spec, tree, targets, q0, s)
+
+
+@functools.partial(jax.custom_jvp, nondiff_argnums=(0,))
+def _ik_solve(spec: TaskSpec, tree, targets, q0, s) -> IKResult:
     return levenberg_marquardt(
         lambda q: whole_body_residual(tree, spec, q, targets),
         lambda q, dq: kin.integrate_qpos(tree, q, dq, 1.0),
         q0,
-        settings,
+        s,
     )
+
+
+@_ik_solve.defjvp
+def _ik_solution_jvp(spec, primals, tangents):
+    """d q* from r(q*; tree, targets) = 0 (least squares when not converged):
+    dv = -(J'J)^-1 J' (dr/dtheta) dtheta in the tangent space, dq = (d retract / dv) dv.
+    Linear in the tangents, so JAX transposes it for reverse mode; q0 and the
+    settings carry no derivative (the solution does not depend on them)."""
+    tree, targets, q0, s = primals
+    d_tree, d_targets = tangents[0], tangents[1]
+    out = _ik_solve(spec, tree, targets, q0, s)
+    q = out.q
+    _, J = whole_body_residual(tree, spec, q, targets)
+    _, dr = jax.jvp(lambda tr, tg: whole_body_residual(tr, spec, q, tg)[0], (tree, targets), (d_tree, d_targets))
+    JtJ = J.T @ J
+    dv = -jnp.linalg.solve(JtJ + 1e-12 * jnp.trace(JtJ) / JtJ.shape[0] * jnp.eye(JtJ.shape[0]), J.T @ dr)
+    _, dq = jax.jvp(lambda v: kin.integrate_qpos(tree, q, v, 1.0), (jnp.zeros_like(dv),), (dv,))
+    r_new = J @ dv + dr  # the residual's own first-order change
+    def zero_tangent(x):
+        if jnp.issubdtype(x.dtype, jnp.inexact):
+            return jnp.zeros_like(x)
+        return np.zeros(x.shape, dtype=jax.dtypes.float0)  # integer and bool outputs
+
+    d_out = jax.tree_util.tree_map(zero_tangent, out)._replace(q=dq, residual=r_new)
+    d_out = d_out._replace(residual_norm=jnp.zeros_like(out.residual_norm))
+    return out, d_out
