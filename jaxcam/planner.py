@@ -1,15 +1,12 @@
-"""Algorithm 1: eCMP offsets from the whole-body CAM rate, iterated to a fixed point.
+"""Algorithm 1 (Sections III, V, VI): CAM-aware eCMP offsets and swing waypoints.
 
-Work in progress (issue 5). What is here: the task-space trajectory of
-Section III (CoM from the DCM plan, base yaw following the feet, stance feet
-fixed, swing feet from quintic waypoints W, free joints at the nominal
-posture); computeIKwithCMM at every eCMP waypoint (eq. 17: IK, then q_dot
-and q_ddot from the square task Jacobian and its derivative); the CAM rate
-l_c_dot = A_l q_ddot + A_l_dot q_dot (eqs. 19, 20 with the swing columns not
-yet split off); the eCMP offsets of eq. (10); and the loop of lines 8-21 in
-the "offsets only" switch (swing waypoints at their Section III defaults).
-Not yet here: the swing QP of eq. (21) (lines 15-17), the dense 1 kHz
-validation, the CLI.
+The task-space trajectory of Section III (CoM from the DCM plan, base yaw
+following the feet, stance feet fixed, swing feet from quintic waypoints W,
+free joints at the nominal posture); computeIKwithCMM at every eCMP waypoint
+(eq. 17: IK, then q_dot and q_ddot from the square task Jacobian and its
+derivative); the CAM and its rate (eqs. 19, 20); the eCMP offsets of eq. (10);
+and the loop of lines 8-21 (:func:`plan_cam`) with its switches, the swing QP
+of eq. (21) living in :mod:`jaxcam.swing_qp`.
 
 Task-space vector order (rows of J, as :func:`jaxcam.solvers.ik.whole_body_residual`):
 CoM (3), base angular (3), left sole linear (3) and angular (3), right sole
@@ -199,44 +196,18 @@ def offsets_from_cam_rate(plan: dcm.DCMPlan, cam_rate: jax.Array, mass) -> jax.A
     return dcm.ecmp_offset(E_z, X_c, plan.P[:, :2], cam_rate[:, :2], plan.b, mass)
 
 
-def multibody_cop(plan: dcm.DCMPlan, cam_rate: jax.Array, mass) -> jax.Array:
-    """(n_w, 3) CoP of eq. (6) from the planned CoM acceleration and the multi-body
-    CAM rate (the validation quantity of Fig. 4), in the contact plane."""
-    f = dcm.contact_force(plan.X, plan.E, plan.b, mass)  # = m (x_ddot - g): eq. (5)
-    z0 = contact_plane_z(plan)
-    X_c = plan.X.at[:, 2].add(-z0)
-    cop = jax.vmap(dcm.cop_from_wrench)(X_c, f, cam_rate)
+def cop_on_contact_plane(x, f, cam_rate, z0) -> jax.Array:
+    """(N, 3) CoP of eq. (6) from CoM x, contact force f = m (x_ddot - g) and the
+    CAM rate, each sample measured from (and returned on) its contact plane z0."""
+    cop = jax.vmap(dcm.cop_from_wrench)(x.at[:, 2].add(-z0), f, cam_rate)
     return cop.at[:, 2].add(z0)
 
 
-class OffsetPlan(NamedTuple):
-    delta_e_xy: jax.Array  # (n_w, 2) converged offsets
-    plan: dcm.DCMPlan  # the DCM plan with those offsets
-    dyn: WaypointDynamics  # whole-body quantities along it
-    iterations: jax.Array
-    converged: jax.Array
-    delta: jax.Array  # (max_iter,) |Delta E_k+1 - Delta E_k|_inf per iteration
-
-
-def plan_offsets(model: PlannerModel, p: gait.GaitParams, st: gait.GaitStructure, max_iter: int = 5,
-                 tol=1e-5, n_sw: int = 5, diff: str = "none") -> OffsetPlan:
-    """Algorithm 1, lines 8-21, with the swing optimisation switched off
-    (the paper's "eCMP offsets only"): Delta E <- (10)(CAM rate of the plan with Delta E).
-    max_iter = 0 is the 3D-DCM baseline (iteration 0)."""
-    W = default_swing_waypoints(p, st, n_sw)
-
-    def T(delta, theta):
-        p_, W_ = theta
-        plan = dcm.plan_dcm(p_, st, delta)  # lines 10, 20
-        dyn = waypoint_dynamics(model, p_, st, plan, W_)  # lines 11-14
-        return offsets_from_cam_rate(plan, dyn.cam_rate, model.mass), None  # lines 18, 19
-
-    fp = FixedPointIteration(T, max_iter=max_iter, diff=diff)
-    n_w = st.n_waypoints
-    res = fp.run(jnp.zeros((n_w, 2)), (p, W), tol)
-    plan = dcm.plan_dcm(p, st, res.x)
-    dyn = waypoint_dynamics(model, p, st, plan, W)
-    return OffsetPlan(res.x, plan, dyn, res.iterations, res.converged, res.delta)
+def multibody_cop(plan: dcm.DCMPlan, cam_rate: jax.Array, mass) -> jax.Array:
+    """(n_w, 3) CoP of eq. (6) at the waypoints from the planned CoM acceleration
+    and the multi-body CAM rate (the validation quantity of Fig. 4)."""
+    f = dcm.contact_force(plan.X, plan.E, plan.b, mass)  # = m (x_ddot - g): eq. (5)
+    return cop_on_contact_plane(plan.X, f, cam_rate, contact_plane_z(plan))
 
 
 # --- Algorithm 1 with the swing QP (lines 8-21) --------------------------------

@@ -11,6 +11,16 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
 
+def _save(fig, out: Path, stem: str) -> list[Path]:
+    """Lay out, write PNG and SVG, close."""
+    fig.tight_layout()
+    paths = [out / f"{stem}.png", out / f"{stem}.svg"]
+    for p in paths:
+        fig.savefig(p, dpi=120)
+    plt.close(fig)
+    return paths
+
+
 def plot_dcm_plan(plan, dense, t_dense, out: Path, sole_half_size=(0.11, 0.067)) -> list[Path]:
     """Top view (footholds, CoP, eCMP, DCM, CoM) and x(t), y(t); PNG and SVG."""
     out = Path(out)
@@ -41,12 +51,7 @@ def plot_dcm_plan(plan, dense, t_dense, out: Path, sole_half_size=(0.11, 0.067))
         ax.grid(alpha=0.3)
     axes[1].legend(fontsize=8)
     fig.suptitle("3D-DCM plan (iteration 0: baseline, no eCMP offsets)")
-    fig.tight_layout()
-    paths = [out / "dcm_plan.png", out / "dcm_plan.svg"]
-    for p in paths:
-        fig.savefig(p, dpi=120)
-    plt.close(fig)
-    return paths
+    return _save(fig, out, "dcm_plan")
 
 
 def _swing_xz(W, t_ss, n=200):
@@ -128,9 +133,4 @@ def plot_plan(npz_path, out_dir) -> list[Path]:
     a.axhline(1.0, color="r", ls="--")
     a.axhline(-1.0, color="r", ls="--")
     a.set(title="right leg joint speed / limit (Fig. 9)", xlabel="t [s]", ylabel="q_dot / q_dot_max")
-    fig.tight_layout()
-    paths = [out / "plan.png", out / "plan.svg"]
-    for p in paths:
-        fig.savefig(p, dpi=120)
-    plt.close(fig)
-    return paths
+    return _save(fig, out, "plan")

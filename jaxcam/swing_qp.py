@@ -186,11 +186,6 @@ def build_swing_qp(data: PhaseData, W: jax.Array, W_default: jax.Array, T_sw, fl
     return qp, helpers
 
 
-def current_w(W: jax.Array) -> jax.Array:
-    """The QP variables of the current waypoints (interior block, row-major)."""
-    return W[swing.interior_mask(W.shape[0] // 3)].reshape(-1)
-
-
 def solve_swing_qp(data: PhaseData, W, W_default, T_sw, floor_z, side, legs, qd_max, qdd_max,
                    weights: SwingWeights, bounds: SwingBounds, settings: ADMMSettings,
                    init: QPSolution | None = None, solver: ADMM = ADMM()) -> SwingQPResult:

@@ -20,7 +20,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from jaxcam import dcm, gait
-from jaxcam.planner import CAMPlan, PlannerModel, compute_ik_with_cmm, task_point
+from jaxcam.planner import CAMPlan, PlannerModel, compute_ik_with_cmm, cop_on_contact_plane, task_point
 from jaxcam.rotations import rz
 
 
@@ -68,8 +68,7 @@ def dense_motion_of(model: PlannerModel, p: gait.GaitParams, st: gait.GaitStruct
     cop_ref = _interp(times, plan.t, plan.P)
     z0 = cop_ref[:, 2]
     f = model.mass * (c.xdd + jnp.array([0.0, 0.0, gait.GRAVITY]))  # eq. (5): m (x_ddot - g)
-    x_c = c.x.at[:, 2].add(-z0)
-    cop = jax.vmap(dcm.cop_from_wrench)(x_c, f, cam_rate).at[:, 2].add(z0)
+    cop = cop_on_contact_plane(c.x, f, cam_rate, z0)
     return DenseMotion(times, q, qd, qdd, support, c.x, c.xdd, cop_ref, _interp(times, plan.t, plan.E), cop, cam,
                        cam_rate, res, ok)
 

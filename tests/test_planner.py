@@ -1,4 +1,4 @@
-"""Algorithm 1 with the eCMP offsets (swing QP not yet in): Talos, small gait."""
+"""Algorithm 1 on Talos, small gaits: offsets, swing QP, oracles."""
 
 import dataclasses
 
@@ -19,7 +19,9 @@ def plans(talos):
     p = gait.make_params(ST, step_length=0.2, t_ss=0.7, t_ds=0.2, t_settle=0.6, com_height=0.82)
 
     def run(max_iter):
-        res = jax.jit(lambda p: planner.plan_offsets(model, p, ST, max_iter=max_iter, tol=1e-9))(p)
+        settings = planner.PlannerSettings(tol=1e-9)
+        res = jax.jit(lambda p: planner.plan_cam(model, p, ST, method="ecmp", settings=settings,
+                                                 max_iter=max_iter))(p)
         cop = planner.multibody_cop(res.plan, res.dyn.cam_rate, model.mass)
         return res, np.asarray(cop)
 
@@ -86,7 +88,7 @@ def test_vmap_equals_loop_and_forward_derivative_matches_finite_differences(talo
 
     def score(step_length):
         q = dataclasses.replace(p, step_length=jnp.full((ST.n_steps,), step_length))  # traced, past the host checks
-        res = planner.plan_offsets(model, q, ST, max_iter=1)
+        res = planner.plan_cam(model, q, ST, method="ecmp", max_iter=1)
         return jnp.sum(res.dyn.cam_rate**2), res.delta_e_xy
 
     f = jax.jit(score)

@@ -400,7 +400,7 @@ class ADMM:
         s = jax.tree_util.tree_map(jnp.asarray, s)
         if self.diff == "unroll":
             return self._solve_unrolled(qp, s, init)
-        return _implicit_solve(self, qp, s, init)
+        return _implicit_core(self, qp, s, init)
 
 
 def _unscale(qp_s: QP, state: ADMMState, sc: Scaling) -> QPSolution:
@@ -513,8 +513,3 @@ def _implicit_bwd(solver, res, g):
 
 
 _implicit_core.defvjp(_implicit_fwd, _implicit_bwd)
-
-
-def _implicit_solve(solver: ADMM, qp: QP, s: ADMMSettings, init) -> QPSolution:
-    # the solver object is static (hashable options): a nondiff argument
-    return _implicit_core(solver, qp, s, init)
