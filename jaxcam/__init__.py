@@ -3,7 +3,19 @@
 jaxcam works in float64: importing it enables ``jax_enable_x64``.
 """
 
-import jax
+import os
+
+# XLA:CPU (jaxlib 0.10.2) can deadlock on two cores: its concurrency-optimised
+# scheduler runs independent batched LAPACK calls (LU of the task Jacobians)
+# side by side on the intra-op pool, and each waits inside a pool worker for
+# batch tasks queued to that same pool (gdb: jax::ParallelBatchMap in
+# LuDecomposition, every worker parked). The flag must be set before the CPU
+# backend starts, hence here, before anything runs.
+_FLAG = "--xla_cpu_enable_concurrency_optimized_scheduler=false"
+if _FLAG not in os.environ.get("XLA_FLAGS", ""):
+    os.environ["XLA_FLAGS"] = (os.environ.get("XLA_FLAGS", "") + " " + _FLAG).strip()
+
+import jax  # noqa: E402
 
 jax.config.update("jax_enable_x64", True)
 

@@ -60,7 +60,8 @@ def bench_planner(robot, st: gait.GaitStructure, p: gait.GaitParams, batch: int 
     # --- stage breakdown (one iteration's work, same batch) ---
     W0 = jax.vmap(lambda q: planner.default_swing_waypoints(q, st))(pb)
     plan0 = jax.vmap(lambda q: dcm.plan_dcm(q, st))(pb)
-    dyn0 = jax.jit(jax.vmap(lambda q, pl, w: planner.waypoint_dynamics(model, q, st, pl, w)))(pb, plan0, W0)
+    dyn0, mid0 = jax.jit(jax.vmap(lambda q, pl, w: planner.waypoint_and_midpoint_dynamics(model, q, st, pl, w)))(
+        pb, plan0, W0)
 
     def stage_ik(pb, plan, W):
         def one(q, pl, w):
@@ -78,10 +79,10 @@ def bench_planner(robot, st: gait.GaitStructure, p: gait.GaitParams, batch: int 
         f = jax.vmap(lambda a, b: task_terms(model.tree, a, b, model.spec.sole_sites).A_G_dot)
         return f(flat(q), flat(qd))
 
-    def stage_qp(pb, plan, dyn, W):
+    def stage_qp(pb, plan, dyn, mid, W):
         L, Ld = gait.cam_waypoints(st)
-        f = lambda q, pl, d, w: planner._swing_update(model, q, st, pl, d, w, w, s, L, Ld)[0].W  # noqa: E731
-        return jax.vmap(f)(pb, plan, dyn, W)
+        f = lambda q, pl, d, md, w: planner._swing_update(model, q, st, pl, d, md, w, w, s, L, Ld)[0].W  # noqa: E731
+        return jax.vmap(f)(pb, plan, dyn, mid, W)
 
     stages = {
         "dcm": _time(lambda pb: jax.vmap(lambda q: dcm.plan_dcm(q, st).X)(pb), (pb,), repeats),
@@ -89,7 +90,7 @@ def bench_planner(robot, st: gait.GaitStructure, p: gait.GaitParams, batch: int 
         "cmm": _time(stage_cmm, (dyn0.q, dyn0.qd), repeats),
     }
     if method in ("swing", "cam"):
-        stages["qp"] = _time(stage_qp, (pb, plan0, dyn0, W0), repeats)
+        stages["qp"] = _time(stage_qp, (pb, plan0, dyn0, mid0, W0), repeats)
     return {
         "robot": robot.name, "batch": batch, "method": method, "iterations": max_iter,
         "waypoints": st.n_waypoints, "plans_per_second": batch / total, "ms_per_plan": 1e3 * total / batch,

@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 import json
 import sys
+from pathlib import Path
 
 
 def _cmd_robots(args) -> int:
@@ -159,6 +160,50 @@ def _cmd_bench(args) -> int:
     return 0
 
 
+def _cmd_sweep(args) -> int:
+    """A gait grid through both methods: table.csv, summary.json and the maps."""
+    from jaxcam.robot import RobotConfigError
+    from jaxcam.sweep import SweepConfigError, load_sweep, run_sweep
+
+    try:
+        cfg = load_sweep(args.sweep)
+    except (SweepConfigError, ValueError, OSError) as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
+    out = args.out or f"results/sweep_{Path(args.sweep).stem}"
+    try:
+        s = run_sweep(cfg, out, resume=args.resume, progress=not args.no_progress)
+    except (SweepConfigError, RobotConfigError) as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
+    from jaxcam.maps import plot_sweep
+
+    paths = plot_sweep(out)
+    if args.json:
+        print(json.dumps(s, default=str))
+        return 0
+    best = ", ".join(f"{m} {v:.3f} m/s" if v else f"{m} none" for m, v in s["max_feasible_speed"].items())
+    rate = s.get("gaits_per_second")
+    print(f"{s['n_rows']} rows ({s['n_gaits']} gaits x {len(cfg.methods)} methods"
+          f"{'' if s['complete'] else ', incomplete'}); max feasible speed: {best}"
+          + (f"; {rate:.2f} gaits/s steady, compile {s['compile_seconds']:.0f} s" if rate else "")
+          + f"; wrote {Path(out) / 'table.csv'}, {paths[0]}")
+    return 0
+
+
+def _cmd_plot(args) -> int:
+    """Redraw a sweep folder's maps from table.csv and summary.json."""
+    folder = Path(args.folder)
+    if not (folder / "table.csv").is_file() or not (folder / "summary.json").is_file():
+        print(f"error: {folder}: no table.csv and summary.json (a `jaxcam sweep` output folder)", file=sys.stderr)
+        return 2
+    from jaxcam.maps import plot_sweep
+
+    for p in plot_sweep(folder):
+        print(p)
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="jaxcam", description=__doc__)
     sub = p.add_subparsers(dest="cmd", required=True)
@@ -189,6 +234,16 @@ def build_parser() -> argparse.ArgumentParser:
     b.add_argument("--set", action="append", default=[], metavar="KEY=VALUE")
     b.add_argument("--json", action="store_true")
     b.set_defaults(func=_cmd_bench)
+    sw = sub.add_parser("sweep", help="speed-feasibility sweep of a gait grid, baseline and CAM-aware")
+    sw.add_argument("sweep", help="sweep YAML, e.g. configs/sweeps/default.yaml")
+    sw.add_argument("--out", help="output folder (default results/sweep_<name>)")
+    sw.add_argument("--resume", action="store_true", help="skip the chunks already written in --out")
+    sw.add_argument("--no-progress", action="store_true", help="no progress bar")
+    sw.add_argument("--json", action="store_true", help="print summary.json's content")
+    sw.set_defaults(func=_cmd_sweep)
+    pt = sub.add_parser("plot", help="redraw the maps of a sweep folder")
+    pt.add_argument("folder", help="a `jaxcam sweep` output folder")
+    pt.set_defaults(func=_cmd_plot)
     return p
 
 

@@ -19,8 +19,9 @@ Footholds: F_-1 (initial right, or left if the left foot swings first) and
 F_0 (initial stance foot) at y = -+ w/2. Step k (1..n) moves the foot that
 stood on F_{k-2} to F_k = c_k + R(theta_k) (0, +-w/2, 0), with the centre
 line c_k = c_{k-1} + R(theta_k) (L_k, d_k, 0) + (0, 0, h_k) and heading
-theta_k = theta_{k-1} + turn_k. The speed of a straight walk is
-L / (t_ss + t_ds); a paper "stride" is two steps.
+theta_k = theta_{k-1} + turn_k; the last step's L_n is scaled by
+last_step_scale (0 brings the feet side by side at the end). The speed of a
+straight walk is L / (t_ss + t_ds); a paper "stride" is two steps.
 
 Desired CoP (Sec. III): it stays on the stance foot in single support
 (moving heel to toe by +-heel_toe along the foot if asked) and moves
@@ -87,7 +88,7 @@ class GaitStructure:
 
 
 PER_STEP = ("step_length", "lateral_offset", "turn", "step_height")
-SCALARS = ("step_width", "t_ss", "t_ds", "t_settle", "swing_height", "com_height", "heel_toe")
+SCALARS = ("step_width", "t_ss", "t_ds", "t_settle", "swing_height", "com_height", "heel_toe", "last_step_scale")
 
 
 @functools.partial(jax.tree_util.register_dataclass, data_fields=list(PER_STEP + SCALARS), meta_fields=[])
@@ -106,6 +107,7 @@ class GaitParams:
     swing_height: jax.Array  # m, swing apex above the higher foothold
     com_height: jax.Array  # m, Delta z: VRP height above the eCMP, b = sqrt(Delta z / g)
     heel_toe: jax.Array  # m, CoP shift from heel to toe in single support (+-)
+    last_step_scale: jax.Array  # the last step's length is step_length x this (0: it closes the feet)
 
     @property
     def b(self):
@@ -125,6 +127,7 @@ DEFAULTS: dict[str, float] = {
     "swing_height": 0.05,
     "com_height": 0.82,
     "heel_toe": 0.0,
+    "last_step_scale": 1.0,
 }
 
 # (low, high, inclusive-low) allowed ranges, SI units
@@ -140,6 +143,7 @@ RANGES: dict[str, tuple[float, float, bool]] = {
     "swing_height": (0.0, 1.0, True),
     "com_height": (0.0, 3.0, False),
     "heel_toe": (0.0, 0.2, True),
+    "last_step_scale": (0.0, 1.0, True),
 }
 
 
@@ -226,7 +230,8 @@ def footsteps(p: GaitParams, st: GaitStructure) -> Footsteps:
     for k in range(1, st.n_steps + 1):
         theta = theta + p.turn[k - 1]
         R = _rot2(theta)
-        adv = R @ jnp.stack([p.step_length[k - 1], p.lateral_offset[k - 1]])
+        L = p.step_length[k - 1] * (p.last_step_scale if k == st.n_steps else 1.0)
+        adv = R @ jnp.stack([L, p.lateral_offset[k - 1]])
         c = c + jnp.concatenate([adv, p.step_height[k - 1][None]])
         left = st.swing_side(k) == "left"
         off = R @ jnp.stack([zero, half if left else -half])

@@ -27,33 +27,58 @@ from jaxcam.centroidal import task_terms
 from jaxcam import swing_qp
 from jaxcam.solvers import ADMMSettings, QPSolution, Status, ik
 from jaxcam.solvers.fixed_point import FixedPointIteration
+from jaxcam.reduced import reduced_model
 
 
 class PlannerModel(NamedTuple):
-    """What the planner needs of a robot: its tree (traced numbers) and
-    static indices. Build with :func:`planner_model`."""
+    """What the planner needs of a robot: the tree of its reduced model (the
+    free joints q_f locked at nominal, :mod:`jaxcam.reduced`; traced numbers)
+    and static indices. Build with :func:`planner_model`. Planner arrays (q,
+    q_dot, J, A_l) are in the reduced layout; :meth:`full_qpos` and
+    :meth:`full_qvel` give the full model's MuJoCo layout."""
 
     tree: kin.KinTree
     spec: ik.TaskSpec
-    q_nominal: jax.Array
+    q_nominal: jax.Array  # (nq_r,)
     sole_rot0: jax.Array  # (2, 3, 3) sole orientations at the nominal posture (yaw 0)
     base_rot0: jax.Array  # (3, 3)
     mass: jax.Array
-    leg_dofs: np.ndarray  # (12,) static: left leg then right leg dof indices
+    leg_dofs: np.ndarray  # (12,) static: left leg then right leg dof indices (reduced layout)
     qd_max: jax.Array  # (12,) joint velocity limits of the leg dofs, rad/s
     qdd_max: jax.Array  # (12,) joint acceleration limits, rad/s^2
+    qpos_full_idx: np.ndarray  # (nq_r,) static: full qpos index of each reduced entry
+    dof_full_idx: np.ndarray  # (nv_r,)
+    q_full_nominal: jax.Array  # (nq,) the full model's nominal posture
+    nv_full: int
+
+    def full_qpos(self, q):
+        """(..., nq_r) -> (..., nq), q_f at nominal."""
+        base = jnp.broadcast_to(self.q_full_nominal.astype(q.dtype), q.shape[:-1] + self.q_full_nominal.shape)
+        return base.at[..., self.qpos_full_idx].set(q)
+
+    def full_qvel(self, v):
+        """(..., nv_r) -> (..., nv), q_f_dot = 0 (velocities or accelerations)."""
+        return jnp.zeros(v.shape[:-1] + (self.nv_full,), v.dtype).at[..., self.dof_full_idx].set(v)
+
+    @property
+    def leg_dofs_full(self) -> np.ndarray:
+        """(12,) the leg dofs in the full model's layout."""
+        return self.dof_full_idx[self.leg_dofs]
 
 
 def planner_model(robot) -> PlannerModel:
-    spec = ik.task_spec(robot)
-    q0 = jnp.asarray(robot.q_nominal)
-    fr = kin.forward_kinematics(robot.kin, q0)
+    """The planner's model of ``robot`` (a full :class:`jaxcam.Robot`): q_f locked."""
+    red = reduced_model(robot)
+    r = red.robot
+    spec = ik.task_spec(r)
+    q0 = jnp.asarray(r.q_nominal)
+    fr = kin.forward_kinematics(r.kin, q0)
+    legs = np.asarray(r.leg_dof_idx).reshape(-1)
     return PlannerModel(
-        tree=robot.kin, spec=spec, q_nominal=q0, sole_rot0=fr.site_xmat[np.asarray(spec.sole_sites)],
-        base_rot0=fr.xmat[spec.base_body], mass=jnp.asarray(robot.mass),
-        leg_dofs=np.asarray(robot.leg_dof_idx).reshape(-1),
-        qd_max=jnp.asarray(robot.qvel_max[np.asarray(robot.leg_dof_idx).reshape(-1)]),
-        qdd_max=jnp.asarray(robot.qacc_max[np.asarray(robot.leg_dof_idx).reshape(-1)]),
+        tree=r.kin, spec=spec, q_nominal=q0, sole_rot0=fr.site_xmat[np.asarray(spec.sole_sites)],
+        base_rot0=fr.xmat[spec.base_body], mass=jnp.asarray(r.mass), leg_dofs=legs,
+        qd_max=jnp.asarray(r.qvel_max[legs]), qdd_max=jnp.asarray(r.qacc_max[legs]),
+        qpos_full_idx=red.qpos_idx, dof_full_idx=red.dof_idx, q_full_nominal=jnp.asarray(robot.q_nominal), nv_full=robot.nv,
     )
 
 
@@ -167,19 +192,44 @@ def compute_ik_with_cmm(model: PlannerModel, tp: TaskPoint, q0: jax.Array,
     )
 
 
+def _dynamics_scan(model, p, st, W, X, Xd, Xdd, t, q_init):
+    def step(q_prev, i):
+        tp = task_point(model, p, st, W, X[i], Xd[i], Xdd[i], t[i])
+        wd = compute_ik_with_cmm(model, tp, q_prev)
+        return wd.q, wd
+
+    return jax.lax.scan(step, q_init, jnp.arange(t.shape[0]))[1]
+
+
 def waypoint_dynamics(model: PlannerModel, p: gait.GaitParams, st: gait.GaitStructure, plan: dcm.DCMPlan,
                       W: jax.Array, q_init: jax.Array | None = None) -> WaypointDynamics:
     """Lines 12-14 of Algorithm 1: computeIKwithCMM at all n_w waypoints, each
     IK warm-started from the previous waypoint's solution (a scan)."""
     q_init = model.q_nominal if q_init is None else q_init
+    return _dynamics_scan(model, p, st, W, plan.X, plan.Xd, plan.Xdd, plan.t, q_init)
 
-    def step(q_prev, i):
-        tp = task_point(model, p, st, W, plan.X[i], plan.Xd[i], plan.Xdd[i], plan.t[i])
-        wd = compute_ik_with_cmm(model, tp, q_prev)
-        return wd.q, wd
 
-    _, out = jax.lax.scan(step, q_init, jnp.arange(plan.t.shape[0]))
-    return out
+def waypoint_and_midpoint_dynamics(model: PlannerModel, p: gait.GaitParams, st: gait.GaitStructure,
+                                   plan: dcm.DCMPlan, W: jax.Array) -> tuple[WaypointDynamics, WaypointDynamics]:
+    """:func:`waypoint_dynamics` plus computeIKwithCMM at the midpoints of the
+    single-support intervals (the swing QP's extra constraint samples, CoM from
+    the closed form), all in one time-ordered scan of warm-started IK solves.
+    Returns (at the n_w waypoints, at the (n_steps, n_ss) midpoints)."""
+    idx = swing_phase_indices(st)
+    n_w = plan.t.shape[0]
+    t_mid = 0.5 * (plan.t[idx[:, 1:]] + plan.t[idx[:, :-1]]).reshape(-1)
+    c = dcm.evaluate(plan, t_mid)
+    # static time order: waypoint i sorts as 2 i, the midpoint after it as 2 i + 1
+    key = np.concatenate([2 * np.arange(n_w), 2 * idx[:, :-1].reshape(-1) + 1])
+    order = np.argsort(key, kind="stable")
+    where = np.empty_like(order)
+    where[order] = np.arange(order.size)
+    cat = lambda a, b: jnp.concatenate([a, b])[order]  # noqa: E731
+    out = _dynamics_scan(model, p, st, W, cat(plan.X, c.x), cat(plan.Xd, c.xd), cat(plan.Xdd, c.xdd),
+                         cat(plan.t, t_mid), model.q_nominal)
+    at_w = jax.tree_util.tree_map(lambda a: a[where[:n_w]], out)
+    at_mid = jax.tree_util.tree_map(lambda a: a[where[n_w:]].reshape(idx[:, 1:].shape + a.shape[1:]), out)
+    return at_w, at_mid
 
 
 def contact_plane_z(plan: dcm.DCMPlan) -> jax.Array:
@@ -223,9 +273,17 @@ class PlannerSettings(NamedTuple):
     tol: float = 1e-5  # |Delta E_k+1 - Delta E_k|_inf (m), line 21
     weights: swing_qp.SwingWeights = swing_qp.SwingWeights()
     bounds: swing_qp.SwingBounds = swing_qp.SwingBounds()
-    qp: ADMMSettings = ADMMSettings(eps_abs=1e-5, eps_rel=1e-5, max_iter=20000)
+    # the swing QPs are flat along some directions of W (x is set to ~1e-1
+    # relative at any eps while the cost is optimal to ~1e-4 relative and
+    # the bounds are met to ~1e-3 rad/s): rho 1e-3 and eps 1e-4 solve them in
+    # ~15 iterations instead of ~280 (experiments/benchmarks/bench_qp.py)
+    qp: ADMMSettings = ADMMSettings(rho=1e-3, eps_abs=1e-4, eps_rel=1e-4, max_iter=1000)
     qd_scale: float = 1.0  # scales q_dot_max (what-if studies, tests)
     qdd_scale: float = 1.0  # scales q_ddot_max
+    # the QP meets the limits exactly at its samples (waypoints and midpoints);
+    # between them the swing overshoots by up to 1.5 % (measured on the sweep
+    # gait at 5 ms), so the QP is given the limits x 0.98
+    limit_backoff: float = 0.98
 
 
 def swing_phase_indices(st: gait.GaitStructure) -> np.ndarray:
@@ -254,7 +312,7 @@ class CAMPlan(NamedTuple):
     W_history: jax.Array  # (max_iter, n_steps, 3 n_sw, 6)
 
 
-def _swing_update(model, p, st, plan, dyn, W, W_def, s: PlannerSettings, cam_ref, cam_rate_ref, warm=None):
+def _swing_update(model, p, st, plan, dyn, mid, W, W_def, s: PlannerSettings, cam_ref, cam_rate_ref, warm=None):
     """Lines 15-18: one QP per swing phase (vmapped over the steps), the new W
     and the CAM rate of eq. (20) predicted by the QP's linear model."""
     idx = swing_phase_indices(st)
@@ -268,18 +326,25 @@ def _swing_update(model, p, st, plan, dyn, W, W_def, s: PlannerSettings, cam_ref
         A_l_dot=take(dyn.A_l_dot), qd=take(dyn.qd), qdd=take(dyn.qdd), cam=take(dyn.cam),
         cam_rate=take(dyn.cam_rate), cam_ref=cam_ref[idx], cam_rate_ref=cam_rate_ref[idx],
     )
-    qd_max = model.qd_max * s.qd_scale
-    qdd_max = model.qdd_max * s.qdd_scale
+    # constraint samples: interior waypoints, then the midpoints (IK there too)
+    both = lambda a, b: jnp.concatenate([a[:, 1:-1], b], axis=1)  # noqa: E731
+    tau_mid = 0.5 * (data.tau[:, 1:] + data.tau[:, :-1])
+    cons = data._replace(tau=both(data.tau, tau_mid), J=both(data.J, mid.J), J_dot=both(data.J_dot, mid.J_dot),
+                         A_l=both(data.A_l, mid.A_l), A_l_dot=both(data.A_l_dot, mid.A_l_dot),
+                         qd=both(data.qd, mid.qd), qdd=both(data.qdd, mid.qdd), cam=None, cam_rate=None,
+                         cam_ref=None, cam_rate_ref=None)
+    qd_max = model.qd_max * s.qd_scale * s.limit_backoff
+    qdd_max = model.qdd_max * s.qdd_scale * s.limit_backoff
 
     n_leg = model.leg_dofs.shape[0] // 2
 
-    def one(data_k, W_k, Wd_k, floor_k, right, init):
+    def one(data_k, cons_k, W_k, Wd_k, floor_k, right, init):
         # (23) on the swing leg's joints (S_q): with CoM, base and stance foot
         # held as tasks, the stance leg's rates do not depend on the swing
         legs = jnp.where(right, jnp.arange(n_leg, 2 * n_leg), jnp.arange(n_leg))
         dofs = jnp.asarray(model.leg_dofs)[legs]
         r = swing_qp.solve_swing_qp(
-            data_k, W_k, Wd_k, p.t_ss, floor_k, right, dofs, qd_max[legs], qdd_max[legs], s.weights, s.bounds, s.qp,
+            data_k, cons_k, W_k, Wd_k, p.t_ss, floor_k, right, dofs, qd_max[legs], qdd_max[legs], s.weights, s.bounds, s.qp,
             init,
         )
         # an unsolved QP leaves the swing as it was; its status is reported
@@ -287,7 +352,7 @@ def _swing_update(model, p, st, plan, dyn, W, W_def, s: PlannerSettings, cam_ref
         keep = lambda new, old: jnp.where(ok, new, old)  # noqa: E731
         return r._replace(W=keep(r.W, W_k), cam=keep(r.cam, data_k.cam), cam_rate=keep(r.cam_rate, data_k.cam_rate))
 
-    res = jax.vmap(one)(data, W, W_def, floor, jnp.asarray(sides), warm)
+    res = jax.vmap(one)(data, cons, W, W_def, floor, jnp.asarray(sides), warm)
     cam_rate = dyn.cam_rate.at[idx.reshape(-1)].set(res.cam_rate.reshape(-1, 3))
     return res, cam_rate
 
@@ -320,12 +385,13 @@ def plan_cam(model: PlannerModel, p: gait.GaitParams, st: gait.GaitStructure, me
     def T(x, theta):
         delta, W, warm = x
         plan = dcm.plan_dcm(p, st, delta)  # line 10 (and 20 for the previous offsets)
-        dyn = waypoint_dynamics(model, p, st, plan, W)  # lines 11-14
-        if use_swing:
+        if use_swing:  # lines 11-14
+            dyn, mid = waypoint_and_midpoint_dynamics(model, p, st, plan, W)
             # lines 15-18; each QP warm-started from its solution of the previous iteration
-            res, cam_rate = _swing_update(model, p, st, plan, dyn, W, W0, s, cam_ref, cam_rate_ref, warm)
+            res, cam_rate = _swing_update(model, p, st, plan, dyn, mid, W, W0, s, cam_ref, cam_rate_ref, warm)
             W_new, status, its, warm = res.W, res.qp.status, res.qp.iterations, res.qp
         else:
+            dyn = waypoint_dynamics(model, p, st, plan, W)  # lines 11-14
             cam_rate, W_new = dyn.cam_rate, W
             status = its = jnp.zeros(st.n_steps, jnp.int32)
         delta_new = offsets_from_cam_rate(plan, cam_rate, model.mass) if use_offsets else delta  # line 19

@@ -347,7 +347,12 @@ def robot_from_config(cfg: dict, yaml_dir: Path | str = ".") -> Robot:
     spec, text, feet = _build_spec(cfg, path)
     model0 = spec.compile()
     _add_motors(spec, model0, float(cfg.get("default_torque_limit", 100.0)))
-    model = spec.compile()
+    spec.compile()
+    # The model is compiled from its own MJCF, so that to_xml() (what plan.npz
+    # and MJX load) is exactly the model used: the XML writer rounds masses
+    # and inertias (1e-5 kg on Talos), a direct spec.compile() would not.
+    xml = spec.to_xml()
+    model = mujoco.MjModel.from_xml_string(xml)
 
     joint_names = {model.joint(j).name: j for j in range(model.njnt)}
     legs_cfg = _require(cfg, "legs", "")
@@ -425,7 +430,6 @@ def robot_from_config(cfg: dict, yaml_dir: Path | str = ".") -> Robot:
     q_nominal[2] = -0.5 * (sole_z[0][2] + sole_z[1][2])
 
     kin = kin_tree_from_mj_model(model)
-    xml = spec.to_xml()
     return Robot(
         name=name,
         mj_model=model,

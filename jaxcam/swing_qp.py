@@ -79,6 +79,11 @@ class PhaseData(NamedTuple):
     cam_rate_ref: jax.Array
 
 
+SWING_SOLVER = ADMM(check_every=5, scaling_sweeps=5)
+"""The planner's ADMM for eq. (21): checks every 5 steps (these QPs converge
+in 10 to 30), 5 Ruiz sweeps (3 left badly scaled ones at thousands of steps)."""
+
+
 class SwingQPResult(NamedTuple):
     W: jax.Array  # (3 n_sw, 6) optimised waypoints
     cam: jax.Array  # (n_p, 3) L_c predicted by the QP's linear model (eq. 19)
@@ -113,10 +118,14 @@ def _sample_terms(data_i, W, knots, interior, sw_cols, legs):
     )
 
 
-def build_swing_qp(data: PhaseData, W: jax.Array, W_default: jax.Array, T_sw, floor_z, side,
+def build_swing_qp(data: PhaseData, cons: PhaseData, W: jax.Array, W_default: jax.Array, T_sw, floor_z, side,
                    legs: jax.Array, qd_max: jax.Array, qdd_max: jax.Array,
                    weights: SwingWeights, bounds: SwingBounds):
-    """The QP of eq. (21) for one swing phase; returns (QP, helpers for the result)."""
+    """The QP of eq. (21) for one swing phase; returns (QP, helpers for the result).
+
+    ``data``: the phase's waypoints (the cost); ``cons``: the constraint
+    samples (interior waypoints and the midpoints between waypoints; only
+    tau, J, J_dot, A_l, A_l_dot, qd and qdd are read)."""
     n_sw = W.shape[0] // 3
     interior = swing.interior_mask(n_sw)
     knots = swing.knot_times(T_sw, n_sw)
@@ -153,11 +162,12 @@ def build_swing_qp(data: PhaseData, W: jax.Array, W_default: jax.Array, T_sw, fl
     Pm = 0.5 * (Pm + Pm.T) + 1e-9 * jnp.eye(nvar, dtype=W.dtype)
 
     # --- constraints at interior waypoints and midpoints ---------------------
-    inner = slice(1, -1)
-    mid = jax.tree_util.tree_map(lambda a: 0.5 * (a[1:] + a[:-1]), per)
-    tau_mid = 0.5 * (data.tau[1:] + data.tau[:-1])
-    samples = jax.tree_util.tree_map(lambda a, b: jnp.concatenate([a[inner], b]), per, mid)
-    tau_s = jnp.concatenate([data.tau[inner], tau_mid])
+    # (computeIKwithCMM run at the midpoints too: an average of the
+    # neighbouring waypoints' terms misses the curvature, 5 % of q_ddot_max)
+    samples = jax.vmap(lambda *a: _sample_terms(a, W, knots, interior, sw_cols, legs))(
+        cons.tau, cons.J, cons.J_dot, cons.A_l, cons.A_l_dot, cons.qd, cons.qdd
+    )
+    tau_s = cons.tau
     (CPs, cPs), (CVs, cVs), (CAs, cAs) = jax.vmap(affine_at)(tau_s)
     G, H, Ms = samples["G"], samples["H"], samples["M"]
     GM, HM = G @ Ms, H @ Ms
@@ -186,11 +196,11 @@ def build_swing_qp(data: PhaseData, W: jax.Array, W_default: jax.Array, T_sw, fl
     return qp, helpers
 
 
-def solve_swing_qp(data: PhaseData, W, W_default, T_sw, floor_z, side, legs, qd_max, qdd_max,
+def solve_swing_qp(data: PhaseData, cons: PhaseData, W, W_default, T_sw, floor_z, side, legs, qd_max, qdd_max,
                    weights: SwingWeights, bounds: SwingBounds, settings: ADMMSettings,
-                   init: QPSolution | None = None, solver: ADMM = ADMM()) -> SwingQPResult:
+                   init: QPSolution | None = None, solver: ADMM = SWING_SOLVER) -> SwingQPResult:
     """Build and solve eq. (21) for one swing phase with our ADMM."""
-    qp, h = build_swing_qp(data, W, W_default, T_sw, floor_z, side, legs, qd_max, qdd_max, weights, bounds)
+    qp, h = build_swing_qp(data, cons, W, W_default, T_sw, floor_z, side, legs, qd_max, qdd_max, weights, bounds)
     sol = solver.run(qp, settings, init)
     w = sol.x
     n_int = int(h["interior"].sum())

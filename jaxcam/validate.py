@@ -26,7 +26,7 @@ from jaxcam.rotations import rz
 
 class DenseMotion(NamedTuple):
     t: jax.Array  # (N,)
-    qpos: jax.Array  # (N, nq) MuJoCo layout
+    qpos: jax.Array  # (N, nq) the full model's MuJoCo layout
     qvel: jax.Array  # (N, nv)
     qacc: jax.Array  # (N, nv)
     support: jax.Array  # (N,) 0 double, 1 left, 2 right, 3 flight
@@ -45,6 +45,15 @@ def _interp(t, T, Y):
     i = dcm.segment_index(T, t)
     s = ((t - T[i]) / jnp.where(T[i + 1] > T[i], T[i + 1] - T[i], 1.0))[:, None]
     return Y[i] + s * (Y[i + 1] - Y[i])
+
+
+def interval_times(t_w: jax.Array, per_interval: int) -> jax.Array:
+    """(n_intervals per_interval + 1,) times: each waypoint interval split into
+    ``per_interval`` equal parts (a fixed count for any timing, so gaits of
+    different durations batch; 1 kHz needs :func:`jaxcam.dcm.dense_times`)."""
+    s = jnp.arange(per_interval, dtype=t_w.dtype) / per_interval
+    inner = (t_w[:-1, None] + s[None, :] * (t_w[1:] - t_w[:-1])[:, None]).reshape(-1)
+    return jnp.concatenate([inner, t_w[-1:]])
 
 
 def dense_motion(model: PlannerModel, p: gait.GaitParams, st: gait.GaitStructure, cp: CAMPlan,
@@ -69,7 +78,8 @@ def dense_motion_of(model: PlannerModel, p: gait.GaitParams, st: gait.GaitStruct
     z0 = cop_ref[:, 2]
     f = model.mass * (c.xdd + jnp.array([0.0, 0.0, gait.GRAVITY]))  # eq. (5): m (x_ddot - g)
     cop = cop_on_contact_plane(c.x, f, cam_rate, z0)
-    return DenseMotion(times, q, qd, qdd, support, c.x, c.xdd, cop_ref, _interp(times, plan.t, plan.E), cop, cam,
+    # the whole-body motion in the full model's MuJoCo layout (q_f at nominal)
+    return DenseMotion(times, model.full_qpos(q), model.full_qvel(qd), model.full_qvel(qdd), support, c.x, c.xdd, cop_ref, _interp(times, plan.t, plan.E), cop, cam,
                        cam_rate, res, ok)
 
 
@@ -99,7 +109,7 @@ def metrics(model: PlannerModel, p: gait.GaitParams, st: gait.GaitStructure, m: 
     centre, yaw = stance_sole(p, st, m.t)
     local = jnp.einsum("nji,nj->ni", jax.vmap(rz)(yaw)[:, :2, :2], m.cop[:, :2] - centre[:, :2])
     margin = jnp.min(jnp.asarray(sole_half)[None] - jnp.abs(local), axis=1)
-    legs = model.leg_dofs
+    legs = model.leg_dofs_full
     qd_ratio = jnp.max(jnp.abs(m.qvel[:, legs]) / model.qd_max[None], axis=0)
     qdd_ratio = jnp.max(jnp.abs(m.qacc[:, legs]) / model.qdd_max[None], axis=0)
     return {

@@ -212,6 +212,9 @@ def test_footsteps_and_support():
     np.testing.assert_allclose(fs.pos[:, 0], [0, 0, 0.3, 0.6, 0.9], atol=1e-15)
     np.testing.assert_allclose(fs.pos[:, 1], [-0.1, 0.1, -0.1, 0.1, -0.1], atol=1e-15)
     np.testing.assert_allclose(fs.pos[:, 2], [0, 0, 0.1, 0.2, 0.3], atol=1e-15)
+    # last_step_scale 0: the last step closes the feet (side by side at the end)
+    fs0 = G.footsteps(G.make_params(st, step_length=0.3, step_width=0.2, last_step_scale=0.0), st)
+    np.testing.assert_allclose(fs0.pos[:, 0], [0, 0, 0.3, 0.6, 0.6], atol=1e-15)
     sup = G.support_of_segments(st)
     assert sup.shape == (st.n_waypoints - 1,)
     assert set(sup.tolist()) == {G.SUPPORT_DOUBLE, G.SUPPORT_LEFT, G.SUPPORT_RIGHT}

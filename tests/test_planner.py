@@ -45,15 +45,16 @@ def test_offsets_remove_the_cop_error_of_the_baseline(plans):
 
 
 def test_whole_body_rates_agree_with_mujoco(talos, plans):
-    """At the waypoints: the sole velocities J q_dot against mj_jacSite, and the
-    CAM A_l q_dot against mj_subtreeVel (angular momentum about the CoM)."""
+    """At the waypoints, on the full model (the planner runs on the reduced one,
+    q_f locked): the sole velocities J q_dot against mj_jacSite, and the CAM
+    A_l q_dot against mj_subtreeVel (angular momentum about the CoM)."""
     model, _, _, (cam, _) = plans
     m, d = talos.mj_model, mujoco.MjData(talos.mj_model)
     dyn = cam.dyn
-    sites = model.spec.sole_sites
+    sites = [talos.site_id("left_sole"), talos.site_id("right_sole")]
     for i in (5, 14, 20):  # inside the first swing, and after it
-        d.qpos[:] = np.asarray(dyn.q[i])
-        d.qvel[:] = np.asarray(dyn.qd[i])
+        d.qpos[:] = np.asarray(model.full_qpos(dyn.q[i]))
+        d.qvel[:] = np.asarray(model.full_qvel(dyn.qd[i]))
         mujoco.mj_forward(m, d)
         mujoco.mj_subtreeVel(m, d)
         np.testing.assert_allclose(d.subtree_angmom[1], dyn.cam[i], atol=1e-9)
@@ -131,21 +132,21 @@ def test_swing_qp_keeps_a_tight_velocity_limit_that_the_default_swing_breaks(tal
     opt = run(p, planner.PlannerSettings(qd_scale=scale, qdd_scale=10.0), "swing")
     assert swing_leg_ratio(base, scale) > 1.1
     assert np.all(np.asarray(opt.qp_status) == 1)
-    assert swing_leg_ratio(opt, scale) <= 1.0 + 2e-2  # the QP's linear model, checked by IK
+    assert swing_leg_ratio(opt, scale) <= 1.0  # the QP's model is exact at its samples (IK says so)
     assert bool(opt.dyn.ik_converged.all())
 
 
 def test_cam_aware_plan_meets_the_acceleration_limit_and_the_cop(talos):
     """0.3 m steps in 0.7 s: the Section III swing exceeds Talos' 30 rad/s^2 on
-    a leg joint; Algorithm 1 with both switches meets it (to the QP model's
-    linearisation, checked by IK) and puts the multi-body CoP on the desired one."""
+    a leg joint; Algorithm 1 with both switches meets it (checked by IK at the
+    waypoints) and puts the multi-body CoP on the desired one."""
     model = planner.planner_model(talos)
     p = gait.make_params(ST, step_length=0.3, t_ss=0.7, t_ds=0.2, t_settle=0.6, com_height=0.82)
     run = jax.jit(lambda p, method: planner.plan_cam(model, p, ST, method=method, max_iter=5), static_argnums=1)
     ratio = lambda r: np.max(np.abs(np.asarray(r.dyn.qdd[:, model.leg_dofs])) / np.asarray(model.qdd_max))  # noqa: E731
     base, cam = run(p, "baseline"), run(p, "cam")
     assert ratio(base) > 1.2
-    assert ratio(cam) <= 1.0 + 1e-2
+    assert ratio(cam) <= 1.0
     assert np.all(np.asarray(cam.qp_status) == 1)
     cop = planner.multibody_cop(cam.plan, cam.dyn.cam_rate, model.mass)
     assert np.max(np.abs(np.asarray(cop[:, :2] - cam.plan.P[:, :2])).mean(0)) < 1e-5

@@ -17,14 +17,25 @@ def _talos_cfg():
 
 def test_builtin_robots(talos, g1):
     assert talos.nq == 39 and talos.nv == 38
-    assert abs(talos.mass - 90.272192) < 1e-9
+    # the URDF totals; the model is its own MJCF, whose writer keeps 6
+    # significant digits per body (|error| <= 5e-7 x the mass)
+    assert abs(talos.mass - 90.272192) <= 5e-7 * 90.272192
     assert g1.nq == 36 and g1.nv == 35
-    assert abs(g1.mass - 33.341142) < 1e-6
+    assert abs(g1.mass - 33.341142) <= 5e-7 * 33.341142
     for r in (talos, g1):
         assert r.leg_qpos_idx.shape == (2, 6)
         assert r.mj_model.nu == r.nv - 6  # one motor per hinge
         assert np.all(np.isfinite(r.qvel_max[6:])) and np.all(r.qvel_max[6:] > 0)
         assert np.all(np.isinf(r.qvel_max[:6]))
+
+
+def test_the_model_is_exactly_its_xml(robot):
+    """plan.npz and MJX load robot.to_xml(): it must compile to the very model the planner used."""
+    m2 = mujoco.MjModel.from_xml_string(robot.to_xml())
+    m = robot.mj_model
+    for f in ("body_mass", "body_inertia", "body_ipos", "body_iquat", "body_pos", "body_quat", "jnt_axis", "jnt_pos",
+              "dof_armature", "site_pos", "geom_size", "qpos0"):
+        np.testing.assert_array_equal(getattr(m2, f), getattr(m, f), err_msg=f)
 
 
 def test_nominal_posture_stands_on_the_floor(robot):

@@ -1,0 +1,18 @@
+# The README's main job: a small speed-feasibility map of Talos, 3D-DCM
+# baseline against the CAM-aware planner (Algorithm 1). 48 gaits x 2 methods,
+# a few minutes on two cores.   jaxcam sweep configs/sweeps/default.yaml
+gait: ../gaits/sweep_walk.yaml   # relative to this file
+robot: talos
+methods: [baseline, cam]
+max_iter: 6          # Algorithm 1 iterations at most
+tol: 1.0e-4          # m, |Delta E_k+1 - Delta E_k|_inf (line 21)
+chunk: 16            # gaits per compiled batch (bounded memory, one compile)
+per_interval: 8      # dense validation samples per waypoint interval (~5 ms)
+cop_margin: 0.01     # m, the multi-body CoP must stay this far inside the stance sole
+limits:
+  qd_scale: 1.0      # x the robot's joint velocity limits
+  qdd_scale: 1.0     # x its joint acceleration limits (Talos: 30 rad/s^2, an assumption: configs/robots/talos.yaml)
+grid:                # a product grid over gait-YAML keys (plus step_duration, ds_share)
+  step_length: {start: 0.10, stop: 0.45, num: 8}     # m
+  step_duration: {start: 0.6, stop: 1.1, num: 6}     # s, t_ss + t_ds
+  ds_share: 0.22                                      # t_ds / step_duration (0.2 / 0.9 as the paper)

@@ -1,0 +1,18 @@
+# The full speed-feasibility map of Talos: 101 x 100 = 10,100 gaits x 2 methods.
+#   jaxcam sweep configs/sweeps/full.yaml --out results/sweep_full [--resume]
+# Hours on two cores (see the README); interrupt it at will, --resume goes on.
+gait: ../gaits/sweep_walk.yaml
+robot: talos
+methods: [baseline, cam]
+max_iter: 6
+tol: 1.0e-4
+chunk: 64
+per_interval: 8
+cop_margin: 0.01
+limits:
+  qd_scale: 1.0
+  qdd_scale: 1.0
+grid:
+  step_length: {start: 0.05, stop: 0.60, num: 101}   # 5.5 mm apart
+  step_duration: {start: 0.5, stop: 1.3, num: 100}   # 8 ms apart
+  ds_share: 0.22

@@ -1,0 +1,487 @@
+"""Gait-grid sweeps: which walking speeds a robot reaches, baseline against CAM-aware.
+
+A sweep YAML (``configs/sweeps/default.yaml``) names a gait YAML, the robot,
+the methods and a grid over that gait's parameters. Every gait runs through
+Algorithm 1 (:func:`jaxcam.planner.plan_cam`) and the multi-body validation
+(:mod:`jaxcam.validate`, sampled ``per_interval`` times per waypoint
+interval) for each method, in fixed-size chunks: one compile per method,
+bounded memory. Each finished chunk is written at once (``parts/``, an
+atomic rename), so an interrupted sweep loses nothing it finished and
+``--resume`` skips it; the chunks are the same with or without resume, so
+the table is too.
+
+Feasibility, one reason code per gait and method (the first that applies,
+in this order, :data:`REASONS`):
+
+  ik_unreachable            an IK solve at a waypoint or dense sample did not converge
+  numerical_error           a non-finite number in the plan or its validation
+  joint_velocity_limit      max |q_dot| / q_dot_max > 1 on a leg joint (dense samples)
+  joint_acceleration_limit  max |q_ddot| / q_ddot_max > 1
+  cop_outside_sole          the multi-body CoP (eq. 6) closer than ``cop_margin`` to a
+                            stance-sole edge in single support (or outside it)
+  qp_infeasible             a swing QP (eq. 21) certified primal or dual infeasible
+  not_converged             Algorithm 1 did not reach its tolerance, or a QP hit max_iter
+
+Parameter columns use the gait YAML's key names, so any row is planned again
+with ``jaxcam plan GAIT_YAML --set step_length=... --set t_ss=... --set t_ds=...``.
+A grid may also name ``step_duration`` (t_ss + t_ds) and ``ds_share``
+(t_ds / step_duration); they are turned into t_ss and t_ds.
+"""
+
+from __future__ import annotations
+
+import csv
+import dataclasses
+import hashlib
+import itertools
+import json
+import os
+import time
+from pathlib import Path
+from typing import Any
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import yaml
+
+from jaxcam import gait, planner, validate
+from jaxcam.pipeline import sole_half_sizes
+from jaxcam.solvers import Status
+
+REASONS = ("feasible", "ik_unreachable", "numerical_error", "joint_velocity_limit", "joint_acceleration_limit",
+           "cop_outside_sole", "qp_infeasible", "not_converged")
+DERIVED = ("step_duration", "ds_share")
+SWEEP_KEYS = {"gait", "robot", "methods", "max_iter", "chunk", "per_interval", "cop_margin", "limits", "grid",
+              "points", "tol"}
+
+
+class SweepConfigError(ValueError):
+    """A sweep YAML that cannot run; the message names the field."""
+
+
+@dataclasses.dataclass(frozen=True)
+class SweepConfig:
+    path: str
+    gait: str  # resolved gait YAML path
+    robot: str
+    methods: tuple[str, ...]
+    max_iter: int
+    chunk: int
+    per_interval: int
+    cop_margin: float  # m
+    qd_scale: float
+    qdd_scale: float
+    tol: float
+    rows: tuple[dict, ...]  # one dict of gait-YAML keys per gait (t_ss, t_ds resolved)
+    raw: dict  # the YAML as read
+
+    def resolved(self) -> dict:
+        """What summary.json records (and what --resume compares)."""
+        d = dataclasses.asdict(self)
+        d.pop("rows")
+        d["n_gaits"] = len(self.rows)
+        d["param_columns"] = param_columns(self)
+        return d
+
+    def digest(self) -> str:
+        payload = json.dumps({"cfg": self.resolved() | {"path": None}, "rows": self.rows}, sort_keys=True, default=str)
+        return hashlib.sha256(payload.encode()).hexdigest()[:16]
+
+
+def _values(name: str, spec) -> list[float]:
+    """A grid axis: a number, a list, or {start, stop, num} (inclusive, linear)."""
+    if isinstance(spec, dict):
+        bad = set(spec) - {"start", "stop", "num"}
+        if bad or not {"start", "stop", "num"} <= set(spec):
+            raise SweepConfigError(f"grid.{name}: needs start, stop and num (got {sorted(spec)})")
+        num = spec["num"]
+        if not isinstance(num, int) or num < 1:
+            raise SweepConfigError(f"grid.{name}.num: {num!r} must be an integer >= 1")
+        return [float(v) for v in np.linspace(float(spec["start"]), float(spec["stop"]), num)]
+    vals = spec if isinstance(spec, list) else [spec]
+    try:
+        out = [float(v) for v in vals]
+    except (TypeError, ValueError) as e:
+        raise SweepConfigError(f"grid.{name}: {spec!r} is not a number, a list or {{start, stop, num}}") from e
+    if not out:
+        raise SweepConfigError(f"grid.{name}: empty")
+    return out
+
+
+def _resolve_row(row: dict, base: dict, st: gait.GaitStructure, where: str) -> dict:
+    """Derived keys to t_ss / t_ds; every value checked against the gait's ranges."""
+    row = dict(row)
+    unknown = set(row) - set(gait.DEFAULTS) - set(DERIVED)
+    if unknown:
+        raise SweepConfigError(f"{where}.{sorted(unknown)[0]}: not a gait parameter "
+                               f"(known: {', '.join(list(gait.DEFAULTS) + list(DERIVED))})")
+    if set(DERIVED) & set(row) and {"t_ss", "t_ds"} & set(row):
+        raise SweepConfigError(f"{where}: give step_duration / ds_share or t_ss / t_ds, not both")
+    T = row.pop("step_duration", None)
+    share = row.pop("ds_share", None)
+    if T is not None or share is not None:
+        T0 = float(base.get("t_ss", gait.DEFAULTS["t_ss"])) + float(base.get("t_ds", gait.DEFAULTS["t_ds"]))
+        T = T0 if T is None else float(T)
+        share = float(base.get("t_ds", gait.DEFAULTS["t_ds"])) / T0 if share is None else float(share)
+        if not 0.0 <= share < 1.0:
+            raise SweepConfigError(f"{where}.ds_share: {share} is outside the allowed range [0, 1)")
+        row["t_ss"], row["t_ds"] = T * (1.0 - share), T * share
+    try:
+        gait.make_params(st, **(base | row))
+    except ValueError as e:
+        raise SweepConfigError(f"{where}: {e}") from e
+    return {k: float(v) for k, v in row.items()}
+
+
+def load_sweep(path: str | os.PathLike) -> SweepConfig:
+    """Read and check a sweep YAML (every gait is checked before anything runs)."""
+    path = Path(path)
+    cfg = yaml.safe_load(path.read_text()) or {}
+    if not isinstance(cfg, dict):
+        raise SweepConfigError(f"{path}: not a YAML mapping")
+    bad = set(cfg) - SWEEP_KEYS
+    if bad:
+        raise SweepConfigError(f"{sorted(bad)[0]}: unknown sweep field (known: {', '.join(sorted(SWEEP_KEYS))})")
+    if "gait" not in cfg:
+        raise SweepConfigError("gait: missing (a gait YAML, relative to the sweep file or the working directory)")
+    gp = Path(cfg["gait"])
+    if not gp.is_absolute():
+        gp = (path.parent / gp) if (path.parent / gp).is_file() else gp
+    if not gp.is_file():
+        raise SweepConfigError(f"gait: {cfg['gait']!r} not found")
+    st, _, gcfg = gait.load_gait(gp)
+    base = dict(gcfg.get("params", {}) or {})
+    methods = tuple(cfg.get("methods", ["baseline", "cam"]))
+    for m in methods:
+        if m not in planner.METHODS:
+            raise SweepConfigError(f"methods: {m!r} is not a method (allowed {', '.join(planner.METHODS)})")
+
+    def integer(name, default, lo):
+        v = cfg.get(name, default)
+        if not isinstance(v, int) or v < lo:
+            raise SweepConfigError(f"{name}: {v!r} must be an integer >= {lo}")
+        return v
+
+    def number(d, name, default, lo, where=""):
+        v = d.get(name, default)
+        try:
+            v = float(v)
+        except (TypeError, ValueError) as e:
+            raise SweepConfigError(f"{where}{name}: {v!r} is not a number") from e
+        if not (np.isfinite(v) and v >= lo):
+            raise SweepConfigError(f"{where}{name}: {v} must be >= {lo}")
+        return v
+
+    limits = cfg.get("limits", {}) or {}
+    if set(limits) - {"qd_scale", "qdd_scale"}:
+        raise SweepConfigError(f"limits.{sorted(set(limits) - {'qd_scale', 'qdd_scale'})[0]}: unknown "
+                               "(known: qd_scale, qdd_scale)")
+    qd_scale = number(limits, "qd_scale", 1.0, 1e-6, "limits.")
+    qdd_scale = number(limits, "qdd_scale", 1.0, 1e-6, "limits.")
+
+    if ("grid" in cfg) == ("points" in cfg):
+        raise SweepConfigError("grid / points: give exactly one (a product grid, or an explicit list of gaits)")
+    if "grid" in cfg:
+        grid = cfg["grid"] or {}
+        if not isinstance(grid, dict) or not grid:
+            raise SweepConfigError("grid: needs at least one parameter, e.g. step_length: {start, stop, num}")
+        axes = {k: _values(k, v) for k, v in grid.items()}
+        raw_rows = [dict(zip(axes, combo)) for combo in itertools.product(*axes.values())]
+    else:
+        pts = cfg["points"]
+        if not isinstance(pts, list) or not pts or not all(isinstance(r, dict) for r in pts):
+            raise SweepConfigError("points: needs a list of {parameter: value} mappings")
+        raw_rows = pts
+    rows = tuple(_resolve_row(r, base, st, f"grid[{i}]" if "grid" in cfg else f"points[{i}]")
+                 for i, r in enumerate(raw_rows))
+    return SweepConfig(
+        path=str(path), gait=str(gp), robot=str(cfg.get("robot", "talos")), methods=methods,
+        max_iter=integer("max_iter", 5, 1), chunk=integer("chunk", 32, 1), per_interval=integer("per_interval", 8, 1),
+        cop_margin=number(cfg, "cop_margin", 0.01, 0.0), qd_scale=qd_scale, qdd_scale=qdd_scale,
+        tol=number(cfg, "tol", 1e-5, 0.0), rows=rows, raw=cfg,
+    )
+
+
+def param_columns(cfg: SweepConfig) -> list[str]:
+    """The gait-YAML keys the sweep varies (t_ss and t_ds always)."""
+    keys = {k for r in cfg.rows for k in r} | {"t_ss", "t_ds"}
+    return [k for k in gait.DEFAULTS if k in keys]
+
+
+def gait_batch(st: gait.GaitStructure, base: dict, rows: list[dict]) -> gait.GaitParams:
+    """Stack the rows' GaitParams (host side, checked) into one batched pytree."""
+    ps = [gait.make_params(st, **(base | r)) for r in rows]
+    return jax.tree_util.tree_map(lambda *a: jnp.stack(a), *ps)
+
+
+# --- per-gait evaluation (jittable, vmapped over a chunk) ----------------------
+
+
+def evaluate_gait(model: planner.PlannerModel, p: gait.GaitParams, st: gait.GaitStructure, method: str,
+                  settings: planner.PlannerSettings, max_iter: int, per_interval: int, sole_half: np.ndarray,
+                  cop_margin) -> dict[str, jax.Array]:
+    """Plan one gait with ``method``, validate it densely, give its reason code and margins."""
+    cp = planner.plan_cam(model, p, st, method=method, settings=settings, max_iter=max_iter)
+    times = validate.interval_times(cp.plan.t, per_interval)
+    m = validate.dense_motion(model, p, st, cp, times)
+    met = validate.metrics(model, p, st, m, sole_half)
+    ik_ok = jnp.all(cp.dyn.ik_converged) & jnp.all(m.ik_converged)
+    finite = jnp.all(jnp.isfinite(m.qpos)) & jnp.all(jnp.isfinite(m.cop)) & jnp.all(jnp.isfinite(cp.delta_e_xy))
+    # the ratios against the limits the sweep asked for (the robot's x qd_scale, qdd_scale)
+    qd_ratio = met["qdot_ratio_max"] / settings.qd_scale
+    qdd_ratio = met["qddot_ratio_max"] / settings.qdd_scale
+    qd_ok = qd_ratio <= 1.0
+    qdd_ok = qdd_ratio <= 1.0
+    cop_ok = met["cop_margin_min"] >= cop_margin
+    status = cp.qp_status
+    qp_infeasible = jnp.any((status == Status.PRIMAL_INFEASIBLE) | (status == Status.DUAL_INFEASIBLE))
+    qp_stalled = jnp.any((status == Status.MAX_ITER) | (status == Status.NUMERICAL_ERROR))
+    converged = (cp.converged | (method == "baseline")) & ~qp_stalled
+    checks = [~ik_ok, ~finite, ~qd_ok, ~qdd_ok, ~cop_ok, qp_infeasible, ~converged]
+    reason = jnp.int32(0)
+    for code in range(len(checks), 0, -1):  # the first failing check wins
+        reason = jnp.where(checks[code - 1], code, reason)
+    clean = lambda x: jnp.where(jnp.isfinite(x), x, jnp.nan)  # noqa: E731  (inf margins of empty sets)
+    return {
+        "reason": reason,
+        "cop_margin_min": clean(met["cop_margin_min"]),
+        "qdot_ratio_max": qd_ratio,
+        "qddot_ratio_max": qdd_ratio,
+        "cop_err_mean_x": met["cop_err_mean_x"],
+        "cop_err_mean_y": met["cop_err_mean_y"],
+        "cop_err_max_x": met["cop_err_max_x"],
+        "cop_err_max_y": met["cop_err_max_y"],
+        "ik_residual_max": jnp.maximum(met["ik_residual_max"], jnp.max(cp.dyn.ik_residual)),
+        "iterations": cp.iterations,
+        "converged": converged,  # the baseline has nothing to iterate
+        "qp_status_max": jnp.max(status),
+    }
+
+
+_COMPILED: dict = {}
+
+
+def chunk_fn(robot_name: str, gait_file: str, method: str, cfg: SweepConfig):
+    """The jitted, vmapped evaluator of one chunk for ``method``:
+    ``fn(params_batch, settings, cop_margin)``. Limits, tolerances and the
+    margin are traced arguments, so one compile serves every sweep with the
+    same robot, gait structure, method and static sizes in this process."""
+    key = (robot_name, str(Path(gait_file).resolve()), Path(gait_file).read_text(), method, cfg.max_iter,
+           cfg.per_interval)
+    if key not in _COMPILED:
+        from jaxcam.robot import load_robot
+
+        robot = load_robot(robot_name)
+        st, _, _ = gait.load_gait(gait_file)
+        model = planner.planner_model(robot)
+        half = sole_half_sizes(robot)
+
+        def one(p, settings, margin):
+            return evaluate_gait(model, p, st, method, settings, cfg.max_iter, cfg.per_interval, half, margin)
+
+        _COMPILED[key] = jax.jit(jax.vmap(one, in_axes=(0, None, None)))
+    return key, _COMPILED[key]
+
+
+def _executable(key, fn, args):
+    """AOT-compiled ``fn`` for these argument shapes, cached (compile seconds, 0 when cached)."""
+    shapes = jax.tree_util.tree_map(lambda a: (a.shape, str(a.dtype)), args)
+    k = (key, str(shapes))
+    if k in _COMPILED:
+        return _COMPILED[k], 0.0
+    t0 = time.perf_counter()
+    _COMPILED[k] = fn.lower(*args).compile()
+    return _COMPILED[k], time.perf_counter() - t0
+
+
+# --- the sweep runner ------------------------------------------------------------
+
+RESULT_COLUMNS = ["reason", "feasible", "cop_margin_min", "qdot_ratio_max", "qddot_ratio_max", "cop_err_mean_x",
+                  "cop_err_mean_y", "cop_err_max_x", "cop_err_max_y", "ik_residual_max", "iterations", "converged",
+                  "qp_status_max"]
+TIMING_COLUMNS = ["seconds_per_gait"]
+
+
+def table_columns(cfg: SweepConfig) -> list[str]:
+    return ["gait_index", "method"] + param_columns(cfg) + ["step_duration", "speed"] + RESULT_COLUMNS + TIMING_COLUMNS
+
+
+def _fmt(v) -> str:
+    if isinstance(v, (bool, np.bool_)):
+        return str(bool(v)).lower()
+    if isinstance(v, (int, np.integer)):
+        return str(int(v))
+    if isinstance(v, str):
+        return v
+    v = float(v)
+    return "nan" if np.isnan(v) else repr(v)
+
+
+def _write_atomic(path: Path, text: str) -> None:
+    tmp = path.with_suffix(path.suffix + ".tmp")
+    tmp.write_text(text)
+    os.replace(tmp, path)
+
+
+def _rows_text(cols: list[str], rows: list[dict]) -> str:
+    import io
+
+    buf = io.StringIO()
+    w = csv.writer(buf, lineterminator="\n")
+    w.writerow(cols)
+    for r in rows:
+        w.writerow([_fmt(r[c]) for c in cols])
+    return buf.getvalue()
+
+
+def run_sweep(cfg: SweepConfig, out: str | os.PathLike, resume: bool = False, progress: bool = True,
+              max_chunks: int | None = None) -> dict:
+    """Run (or resume) the sweep into ``out``; returns the summary (also summary.json).
+
+    ``max_chunks`` computes at most that many new chunks (an interruption on
+    purpose, for tests); the table and summary then cover what exists.
+    """
+    out = Path(out)
+    parts = out / "parts"
+    manifest_path = out / "manifest.json"
+    digest = cfg.digest()
+    if resume and manifest_path.is_file():
+        old = json.loads(manifest_path.read_text())
+        if old.get("digest") != digest:
+            raise SweepConfigError(f"--resume: {out} holds a different sweep (config digest {old.get('digest')}, "
+                                   f"this one {digest}); use another --out or drop --resume")
+    elif parts.is_dir():
+        for f in parts.glob("part_*.csv"):
+            f.unlink()
+    parts.mkdir(parents=True, exist_ok=True)
+    _write_atomic(manifest_path, json.dumps({"digest": digest, "config": cfg.resolved()}, indent=2, default=str))
+
+    st, _, gcfg = gait.load_gait(cfg.gait)
+    base = dict(gcfg.get("params", {}) or {})
+    settings = planner.PlannerSettings(tol=cfg.tol, qd_scale=cfg.qd_scale, qdd_scale=cfg.qdd_scale)
+    settings = jax.tree_util.tree_map(jnp.asarray, settings)
+    margin = jnp.asarray(cfg.cop_margin)
+    fns = {m: chunk_fn(cfg.robot, cfg.gait, m, cfg) for m in cfg.methods}
+    cols = table_columns(cfg)
+    pcols = param_columns(cfg)
+
+    n = len(cfg.rows)
+    n_chunks = -(-n // cfg.chunk)
+    size = lambda c: min(n, (c + 1) * cfg.chunk) - c * cfg.chunk  # noqa: E731
+    todo = [c for c in range(n_chunks) if not (resume and (parts / f"part_{c:05d}.csv").is_file())]
+    if max_chunks is not None:
+        todo = todo[:max_chunks]
+    t_start = time.perf_counter()
+    compiled, compile_s = {}, 0.0
+    if todo:  # compile apart from the steady state (one compile per method: every chunk has one shape)
+        pb0 = gait_batch(st, base, [cfg.rows[0]] * cfg.chunk)
+        for m in cfg.methods:
+            compiled[m], dt = _executable(*fns[m], (pb0, settings, margin))
+            compile_s += dt
+    bar = None
+    if progress:
+        from tqdm import tqdm
+
+        finished = sum(size(c) for c in range(n_chunks) if c not in todo)
+        bar = tqdm(total=n, initial=finished, unit="gait", dynamic_ncols=True,
+                   desc=f"{Path(cfg.path).stem}: {' + '.join(cfg.methods)}")
+    compute_s, computed = 0.0, 0
+    for c in todo:
+        idx = list(range(c * cfg.chunk, c * cfg.chunk + size(c)))
+        rows_c = [cfg.rows[i] for i in idx]
+        padded = rows_c + [rows_c[-1]] * (cfg.chunk - len(rows_c))  # fixed shape: one compile
+        pb = gait_batch(st, base, padded)
+        out_rows = []
+        t_chunk = time.perf_counter()
+        for method in cfg.methods:
+            t0 = time.perf_counter()
+            res = jax.device_get(jax.block_until_ready(compiled[method](pb, settings, margin)))
+            dt = time.perf_counter() - t0
+            for j, i in enumerate(idx):
+                full = base | cfg.rows[i]
+                T = float(full["t_ss"]) + float(full["t_ds"])
+                L = float(np.mean(np.asarray(full["step_length"], float)))
+                r = {"gait_index": i, "method": method, "step_duration": T, "speed": L / T,
+                     "seconds_per_gait": dt / len(idx)}
+                for k in pcols:
+                    r[k] = float(np.mean(np.asarray(full[k], float)))
+                for k, v in res.items():
+                    r[k] = v[j].item()
+                r["reason"] = REASONS[int(res["reason"][j])]
+                r["feasible"] = int(res["reason"][j]) == 0
+                out_rows.append(r)
+        compute_s += time.perf_counter() - t_chunk
+        computed += len(idx)
+        out_rows.sort(key=lambda r: (r["gait_index"], cfg.methods.index(r["method"])))
+        _write_atomic(parts / f"part_{c:05d}.csv", _rows_text(cols, out_rows))
+        if bar is not None:
+            bar.update(len(idx))
+    if bar is not None:
+        bar.close()
+    timing = {
+        "gaits_per_second": computed / compute_s if compute_s > 0 else None,  # all methods of a gait, steady state
+        "plans_per_second": computed * len(cfg.methods) / compute_s if compute_s > 0 else None,
+        "compile_seconds": compile_s, "wall_seconds": time.perf_counter() - t_start, "gaits_computed": computed,
+        "anchor": "paper: 6.87 ms per plan (146 plans/s) on one i7-11700K core",
+    }
+    return collect(out, cfg, timing)
+
+
+def read_table(path: str | os.PathLike) -> list[dict]:
+    """table.csv (or a part) as a list of dicts with numbers parsed."""
+    with open(path, newline="") as f:
+        rows = list(csv.DictReader(f))
+    for r in rows:
+        for k, v in r.items():
+            if k in ("method", "reason"):
+                continue
+            if v in ("true", "false"):
+                r[k] = v == "true"
+            else:
+                try:
+                    r[k] = int(v) if k in ("gait_index", "iterations", "qp_status_max") else float(v)
+                except ValueError:
+                    pass
+    return rows
+
+
+def collect(out: Path, cfg: SweepConfig, timing: dict | None = None) -> dict:
+    """Join the finished parts into table.csv and write summary.json."""
+    out = Path(out)
+    parts = sorted((out / "parts").glob("part_*.csv"))
+    text = [p.read_text().splitlines() for p in parts]
+    header = ",".join(table_columns(cfg))
+    lines = [header] + [ln for t in text for ln in t[1:]]
+    _write_atomic(out / "table.csv", "\n".join(lines) + "\n")
+    rows = read_table(out / "table.csv")
+    summary = summarize(rows, cfg)
+    summary.update(timing or {"gaits_per_second": None})
+    summary["complete"] = len(rows) == len(cfg.rows) * len(cfg.methods)
+    _write_atomic(out / "summary.json", json.dumps(summary, indent=2, default=str))
+    return summary
+
+
+def summarize(rows: list[dict], cfg: SweepConfig) -> dict[str, Any]:
+    best, counts, best_row = {}, {}, {}
+    for m in cfg.methods:
+        mine = [r for r in rows if r["method"] == m]
+        ok = [r for r in mine if r["feasible"]]
+        top = max(ok, key=lambda r: r["speed"]) if ok else None
+        best[m] = top["speed"] if top else None
+        best_row[m] = {k: top[k] for k in param_columns(cfg) + ["speed", "gait_index"]} if top else None
+        counts[m] = {reason: sum(r["reason"] == reason for r in mine) for reason in REASONS}
+    gain = None
+    if best.get("baseline") and best.get("cam"):
+        gain = best["cam"] / best["baseline"] - 1.0
+    return {
+        "max_feasible_speed": best,
+        "max_feasible_gait": best_row,
+        "cam_speed_gain": gain,
+        "reason_counts": counts,
+        "n_gaits": len(cfg.rows),
+        "n_rows": len(rows),
+        "gait_file": cfg.gait,
+        "sweep_file": cfg.path,
+        "config": cfg.resolved(),
+    }

@@ -1,0 +1,154 @@
+"""Gait sweeps on a tiny grid: resume, reason codes, no NaN leaks, the table's columns."""
+
+import json
+import math
+
+import numpy as np
+import pytest
+import yaml
+
+from jaxcam import cli, gait
+from jaxcam.sweep import REASONS, SweepConfigError, load_sweep, param_columns, read_table, run_sweep, table_columns
+
+# a small gait (2 steps, coarse waypoints) so that the sweep compiles and runs fast
+GAIT = {
+    "structure": {"n_steps": 2, "n_ss": 8, "n_ds": 2, "n_settle": 2, "first_swing": "right"},
+    "params": {"step_length": 0.2, "step_width": 0.17, "t_ss": 0.7, "t_ds": 0.2, "t_settle": 0.5,
+               "swing_height": 0.05, "com_height": 0.82, "last_step_scale": 0.0},
+}
+# gait 0 and gait 2 are the same gait, with a bad neighbour (an unreachable 1.2 m
+# step) in chunk 0 and a good one in chunk 1
+POINTS = [{"step_length": 0.15, "step_duration": 0.9}, {"step_length": 1.2, "step_duration": 0.9},
+          {"step_length": 0.15, "step_duration": 0.9}, {"step_length": 0.25, "step_duration": 1.0}]
+NON_RESULT = {"seconds_per_gait"}
+
+
+def _write(tmp_path, name, **over):
+    g = tmp_path / "tiny_gait.yaml"
+    g.write_text(yaml.safe_dump(GAIT))
+    cfg = {"gait": str(g), "robot": "talos", "methods": ["baseline", "cam"], "max_iter": 6, "tol": 1e-4, "chunk": 2,
+           "per_interval": 3, "cop_margin": 0.01, "points": POINTS} | over
+    p = tmp_path / f"{name}.yaml"
+    p.write_text(yaml.safe_dump(cfg))
+    return p
+
+
+@pytest.fixture(scope="module")
+def straight(tmp_path_factory):
+    tmp = tmp_path_factory.mktemp("sweep")
+    cfg = load_sweep(_write(tmp, "tiny"))
+    summary = run_sweep(cfg, tmp / "straight", progress=False)
+    return tmp, cfg, summary, read_table(tmp / "straight" / "table.csv")
+
+
+def _results(rows):
+    """The rows without the timing columns, NaN made comparable (an unreachable
+    gait's own margins are NaN)."""
+    nan = lambda v: "nan" if isinstance(v, float) and math.isnan(v) else v  # noqa: E731
+    return [{k: nan(v) for k, v in r.items() if k not in NON_RESULT} for r in rows]
+
+
+def test_resumed_sweep_gives_the_same_table(straight):
+    tmp, cfg, _, rows = straight
+    out = tmp / "resumed"
+    first = run_sweep(cfg, out, progress=False, max_chunks=1)  # interrupted after one chunk
+    assert not first["complete"] and first["n_rows"] == 2 * len(cfg.methods)
+    part0 = (out / "parts" / "part_00000.csv").read_text()
+    run_sweep(cfg, out, resume=True, progress=False)
+    assert (out / "parts" / "part_00000.csv").read_text() == part0  # skipped, not recomputed
+    assert _results(read_table(out / "table.csv")) == _results(rows)
+    other = load_sweep(_write(tmp, "other", cop_margin=0.02))
+    with pytest.raises(SweepConfigError, match="different sweep"):
+        run_sweep(other, out, resume=True, progress=False)
+
+
+def test_reason_codes_and_no_nan_leak(straight):
+    tmp, cfg, summary, rows = straight
+    by = {(r["gait_index"], r["method"]): r for r in rows}
+    for m in cfg.methods:
+        assert by[(1, m)]["reason"] == "ik_unreachable" and not by[(1, m)]["feasible"]
+        # the same gait beside the unreachable one and beside a good one: the same numbers
+        a, b = by[(0, m)], by[(2, m)]
+        for k in table_columns(cfg):
+            if k in NON_RESULT | {"gait_index"}:
+                continue
+            if isinstance(a[k], float):
+                assert math.isfinite(a[k]), k
+                assert a[k] == pytest.approx(b[k], rel=1e-9, abs=1e-12), k
+            else:
+                assert a[k] == b[k], k
+        assert a["feasible"] and a["reason"] == "feasible"
+    assert summary["reason_counts"]["baseline"]["ik_unreachable"] == 1
+    assert summary["max_feasible_speed"]["baseline"] == pytest.approx(0.25)
+
+    # a velocity limit far below what walking needs: every reachable gait fails on it
+    low = load_sweep(_write(tmp, "low", limits={"qd_scale": 0.1}))
+    run_sweep(low, tmp / "low", progress=False)
+    for r in read_table(tmp / "low" / "table.csv"):
+        assert r["reason"] == ("ik_unreachable" if r["gait_index"] == 1 else "joint_velocity_limit"), r
+
+
+def test_table_columns_are_gait_keys_and_rows_replan(straight):
+    tmp, cfg, summary, rows = straight
+    header = (tmp / "straight" / "table.csv").read_text().splitlines()[0].split(",")
+    assert header == table_columns(cfg)
+    assert param_columns(cfg) == ["step_length", "t_ss", "t_ds"]
+    assert all(k in gait.DEFAULTS for k in param_columns(cfg))
+    assert {r["reason"] for r in rows} <= set(REASONS)
+    assert len(rows) == len(POINTS) * len(cfg.methods)
+    r = next(x for x in rows if x["gait_index"] == 3)
+    _, p, _ = gait.load_gait(cfg.gait, {k: r[k] for k in param_columns(cfg)})  # `jaxcam plan GAIT --set ...`
+    assert float(p.t_ss) + float(p.t_ds) == pytest.approx(1.0)
+    assert float(p.t_ds) == pytest.approx(1.0 * 0.2 / 0.9)  # the gait file's double-support share
+    assert r["speed"] == pytest.approx(0.25 / 1.0)
+    s = json.loads((tmp / "straight" / "summary.json").read_text())
+    assert set(s["max_feasible_speed"]) == {"baseline", "cam"} and s["complete"]
+    assert s["gaits_per_second"] > 0 and s["gait_file"] == cfg.gait
+
+
+def test_plot_redraws_from_the_folder(straight, capsys):
+    tmp, _, _, _ = straight
+    assert cli.main(["plot", str(tmp / "straight")]) == 0
+    for stem in ("speed_map", "max_speed"):
+        for ext in ("png", "svg"):
+            assert (tmp / "straight" / f"{stem}.{ext}").stat().st_size > 1000
+    assert cli.main(["plot", str(tmp)]) == 2
+
+
+def test_cli_sweep_prints_the_summary(straight, capsys):
+    tmp, cfg, _, _ = straight
+    assert cli.main(["sweep", cfg.path, "--out", str(tmp / "cli"), "--no-progress", "--json"]) == 0
+    s = json.loads(capsys.readouterr().out)
+    assert s["complete"] and s["max_feasible_speed"]["baseline"] == pytest.approx(0.25)
+    assert (tmp / "cli" / "speed_map.png").is_file() and (tmp / "cli" / "max_speed.svg").is_file()
+
+
+@pytest.mark.parametrize("over, match", [
+    ({"colour": 1}, "colour: unknown sweep field"),
+    ({"points": [{"step_length": 0.2, "t_ss": -1.0}]}, r"t_ss: -1.0 is outside the allowed range"),
+    ({"points": [{"stride": 0.2}]}, "stride: not a gait parameter"),
+    ({"grid": {"step_length": [0.1]}}, "give exactly one"),
+    ({"methods": ["fast"]}, "methods: 'fast'"),
+    ({"chunk": 0}, "chunk: 0 must be an integer >= 1"),
+    ({"points": [{"step_duration": 0.9, "ds_share": 1.5}]}, "ds_share: 1.5 is outside"),
+])
+def test_bad_sweep_configs_are_refused_with_the_field(tmp_path, over, match, capsys):
+    p = _write(tmp_path, "bad", **over)
+    with pytest.raises(SweepConfigError, match=match):
+        load_sweep(p)
+    assert cli.main(["sweep", str(p), "--out", str(tmp_path / "o")]) == 2
+    assert "error:" in capsys.readouterr().err
+
+
+def test_grid_expansion_and_derived_timings(tmp_path):
+    p = _write(tmp_path, "grid", points=None)
+    cfg_d = yaml.safe_load(p.read_text())
+    cfg_d.pop("points")
+    cfg_d["grid"] = {"step_length": {"start": 0.1, "stop": 0.3, "num": 3}, "step_duration": [0.8, 1.0],
+                     "ds_share": 0.25}
+    p.write_text(yaml.safe_dump(cfg_d, sort_keys=False))
+    cfg = load_sweep(p)
+    assert len(cfg.rows) == 6
+    np.testing.assert_allclose([r["step_length"] for r in cfg.rows], [0.1, 0.1, 0.2, 0.2, 0.3, 0.3])
+    np.testing.assert_allclose([r["t_ds"] / (r["t_ss"] + r["t_ds"]) for r in cfg.rows], 0.25)
+    np.testing.assert_allclose([r["t_ss"] + r["t_ds"] for r in cfg.rows], [0.8, 1.0] * 3)
