@@ -219,7 +219,7 @@ def build_parser() -> argparse.ArgumentParser:
     pl.add_argument("gait", help="gait YAML, e.g. configs/gaits/paper_flat_walk.yaml")
     pl.add_argument("--robot", default="talos", help="built-in robot name or robot YAML")
     pl.add_argument("--method", default="cam", help="baseline | ecmp | swing | cam")
-    pl.add_argument("--max-iter", type=int, default=5, help="Algorithm 1 iterations at most")
+    pl.add_argument("--max-iter", type=int, default=8, help="Algorithm 1 iterations at most")
     pl.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="override a gait field")
     pl.add_argument("--out", default="results/plan.npz", help="plan.npz path")
     pl.add_argument("--plot", metavar="DIR", help="write the plan's figures into DIR")

@@ -38,9 +38,10 @@ REASON_COLOURS = {
 METHOD_STYLE = {"baseline": ("k", "--"), "ecmp": ("C0", "-."), "swing": ("C4", ":"), "cam": ("C2", "-")}
 
 
-def _margin(r: dict, half_min: float = 0.067) -> float:
-    """0 (at a limit) .. 1 (far from every limit): the smallest normalised margin."""
-    vals = [1.0 - r["qdot_ratio_max"], 1.0 - r["qddot_ratio_max"], r["cop_margin_min"] / half_min]
+def _margin(r: dict, cop_scale: float) -> float:
+    """0 (at a limit) .. 1 (far from every limit): the smallest normalised margin
+    (the CoP margin over the largest one in the table, about the sole's half-width)."""
+    vals = [1.0 - r["qdot_ratio_max"], 1.0 - r["qddot_ratio_max"], r["cop_margin_min"] / cop_scale]
     vals = [v for v in vals if np.isfinite(v)]
     return float(np.clip(min(vals), 0.0, 1.0)) if vals else 0.0
 
@@ -71,6 +72,7 @@ def plot_sweep(folder: str | Path) -> list[Path]:
     L_all = np.array([r["step_length"] for r in rows])
     T_all = np.array([r["step_duration"] for r in rows])
     dx, dy = _spacing(L_all), _spacing(T_all)
+    cop_scale = max([r["cop_margin_min"] for r in rows if r["feasible"]] + [1e-3])
     xlim = (L_all.min() - dx, L_all.max() + dx)
     ylim = (T_all.min() - dy, T_all.max() + dy)
 
@@ -91,7 +93,7 @@ def plot_sweep(folder: str | Path) -> list[Path]:
         for r in mine:
             c = np.array(to_rgb(REASON_COLOURS[r["reason"]]))
             if r["feasible"]:  # shading: lighter near a limit
-                c = c + (1.0 - c) * 0.65 * (1.0 - _margin(r))
+                c = c + (1.0 - c) * 0.65 * (1.0 - _margin(r, cop_scale))
             ax.add_patch(plt.Rectangle((r["step_length"] - dx / 2, r["step_duration"] - dy / 2), dx, dy,
                                        color=c, lw=0, zorder=2))
         fx, fy = _frontier(mine)
