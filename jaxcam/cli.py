@@ -204,6 +204,15 @@ def _cmd_plot(args) -> int:
     return 0
 
 
+def _planner_arguments(parser, example_gait: str, max_iter: int, max_iter_help: str) -> None:
+    """The arguments `plan` and `bench` share (what :func:`_planner_inputs` reads)."""
+    parser.add_argument("gait", help=f"gait YAML, e.g. {example_gait}")
+    parser.add_argument("--robot", default="talos", help="built-in robot name or robot YAML")
+    parser.add_argument("--method", default="cam", help="baseline | ecmp | swing | cam")
+    parser.add_argument("--max-iter", type=int, default=max_iter, help=max_iter_help)
+    parser.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="override a gait field")
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="jaxcam", description=__doc__)
     sub = p.add_subparsers(dest="cmd", required=True)
@@ -216,22 +225,14 @@ def build_parser() -> argparse.ArgumentParser:
     d.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="override a gait field")
     d.set_defaults(func=_cmd_dcm)
     pl = sub.add_parser("plan", help="CAM-aware plan of one gait (Algorithm 1), validated at 1 kHz")
-    pl.add_argument("gait", help="gait YAML, e.g. configs/gaits/paper_flat_walk.yaml")
-    pl.add_argument("--robot", default="talos", help="built-in robot name or robot YAML")
-    pl.add_argument("--method", default="cam", help="baseline | ecmp | swing | cam")
-    pl.add_argument("--max-iter", type=int, default=8, help="Algorithm 1 iterations at most")
-    pl.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="override a gait field")
+    _planner_arguments(pl, "configs/gaits/paper_flat_walk.yaml", 8, "Algorithm 1 iterations at most")
     pl.add_argument("--out", default="results/plan.npz", help="plan.npz path")
     pl.add_argument("--plot", metavar="DIR", help="write the plan's figures into DIR")
     pl.add_argument("--json", action="store_true", help="print the metrics as one JSON object")
     pl.set_defaults(func=_cmd_plan)
     b = sub.add_parser("bench", help="plans/s of Algorithm 1 (compile apart, stage breakdown)")
-    b.add_argument("gait", help="gait YAML, e.g. configs/gaits/paper_timing_case.yaml")
-    b.add_argument("--robot", default="talos")
+    _planner_arguments(b, "configs/gaits/paper_timing_case.yaml", 2, "Algorithm 1 iterations (run exactly)")
     b.add_argument("--batch", type=int, default=1)
-    b.add_argument("--method", default="cam", help="baseline | ecmp | swing | cam")
-    b.add_argument("--max-iter", type=int, default=2, help="Algorithm 1 iterations (run exactly)")
-    b.add_argument("--set", action="append", default=[], metavar="KEY=VALUE")
     b.add_argument("--json", action="store_true")
     b.set_defaults(func=_cmd_bench)
     sw = sub.add_parser("sweep", help="speed-feasibility sweep of a gait grid, baseline and CAM-aware")
