@@ -204,6 +204,64 @@ def _cmd_plot(args) -> int:
     return 0
 
 
+def _cmd_validate(args) -> int:
+    """MJX rollouts of a plan.npz or of a sweep folder's gaits."""
+    from jaxcam import mjx_validate
+
+    target = Path(args.target)
+    if args.n < 1:
+        print(f"error: --n: {args.n} must be >= 1", file=sys.stderr)
+        return 2
+    if args.batch < 1:
+        print(f"error: --batch: {args.batch} must be >= 1", file=sys.stderr)
+        return 2
+    if not 0.0 < args.dt <= 0.005:
+        print(f"error: --dt: {args.dt} s outside (0, 0.005]", file=sys.stderr)
+        return 2
+    methods = {"both": None, "baseline": ("baseline",), "cam": ("cam",)}.get(args.method, "bad")
+    if methods == "bad":
+        print(f"error: --method: {args.method!r} not one of baseline, cam, both", file=sys.stderr)
+        return 2
+    try:
+        if target.is_file() and target.suffix == ".npz":
+            res = mjx_validate.validate_plan_file(target, dt=args.dt, out_dir=args.plot or target.parent)
+            if args.json:
+                print(json.dumps(res, default=str))
+            else:
+                fate = "stood" if res["mjx_ok"] else f"FELL at {res['mjx_t_fall']:.2f} s"
+                print(f"{target}: {fate}; measured CoP error mean x {res['mjx_cop_err_mean_x'] * 1e3:.2f} mm, "
+                      f"y {res['mjx_cop_err_mean_y'] * 1e3:.2f} mm; slip {res['mjx_slip_max'] * 1e3:.1f} mm; "
+                      f"wrote {res['figures'][0]}")
+            return 0
+        if not (target / "table.csv").is_file() or not (target / "summary.json").is_file():
+            print(f"error: {target}: neither a plan.npz nor a `jaxcam sweep` folder (table.csv, summary.json)",
+                  file=sys.stderr)
+            return 2
+        res = mjx_validate.validate_sweep(target, n=args.n, methods=methods, batch=args.batch, dt=args.dt,
+                                          progress=not args.no_progress, plot_gait=args.plot_gait)
+    except (ValueError, FileNotFoundError) as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
+    if args.json:
+        print(json.dumps(res, default=str))
+        return 0
+    for m, r in res["per_method"].items():
+        frac = r["mjx_pass_fraction_of_sweep_feasible"]
+        ex, ey = r["mjx_cop_err_mean_x"], r["mjx_cop_err_mean_y"]
+        print(f"{m}: {r['mjx_passed']} of {r['sweep_feasible']} sweep-feasible gaits stood in MJX"
+              + (f" ({frac:.0%})" if frac is not None else "")
+              + (f"; measured CoP error mean x {ex * 1e3:.2f} mm, y {ey * 1e3:.2f} mm" if ex is not None else ""))
+    pe = res["paired"]
+    if pe["gaits"]:
+        print(f"on the {len(pe['gaits'])} gaits feasible and standing with every method, measured CoP error mean x / y: "
+              + ", ".join(f"{m} {pe[f'{m}_mjx_cop_err_mean_x'] * 1e3:.2f} / {pe[f'{m}_mjx_cop_err_mean_y'] * 1e3:.2f} mm"
+                          for m in res["methods"]))
+    print(f"{res['env_steps_per_second']:.0f} env-steps/s, rollout compile {res['compile_seconds_rollout']:.0f} s; "
+          f"wrote {target / 'mjx_table.csv'}, {target / 'mjx_summary.json'}"
+          + (f", {res['figures'][0]}" if res["figures"] else ""))
+    return 0
+
+
 def _planner_arguments(parser, example_gait: str, max_iter: int, max_iter_help: str) -> None:
     """The arguments `plan` and `bench` share (what :func:`_planner_inputs` reads)."""
     parser.add_argument("gait", help=f"gait YAML, e.g. {example_gait}")
@@ -245,6 +303,18 @@ def build_parser() -> argparse.ArgumentParser:
     pt = sub.add_parser("plot", help="redraw the maps of a sweep folder")
     pt.add_argument("folder", help="a `jaxcam sweep` output folder")
     pt.set_defaults(func=_cmd_plot)
+    v = sub.add_parser("validate", help="MJX rollouts (closed-loop physics) of a plan.npz or a sweep's gaits")
+    v.add_argument("target", help="a plan.npz (jaxcam plan --out) or a sweep folder (jaxcam sweep --out)")
+    v.add_argument("--n", type=int, default=16, help="sweep: how many sweep-feasible gaits (each with every method)")
+    v.add_argument("--method", default="both", help="sweep: baseline | cam | both")
+    v.add_argument("--batch", type=int, default=16, help="rollouts per compiled batch")
+    v.add_argument("--dt", type=float, default=0.002, help="physics step, s (the plan is sampled on this grid)")
+    v.add_argument("--plot-gait", type=int, help="sweep: gait_index of the Fig. 6 plot (default: the baseline's "
+                   "fastest feasible gait)")
+    v.add_argument("--plot", metavar="DIR", help="plan.npz: folder of the plot (default: beside the file)")
+    v.add_argument("--no-progress", action="store_true", help="no progress bar")
+    v.add_argument("--json", action="store_true", help="print the results as one JSON object")
+    v.set_defaults(func=_cmd_validate)
     return p
 
 

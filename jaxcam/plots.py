@@ -134,3 +134,48 @@ def plot_plan(npz_path, out_dir) -> list[Path]:
     a.axhline(-1.0, color="r", ls="--")
     a.set(title="right leg joint speed / limit (Fig. 9)", xlabel="t [s]", ylabel="q_dot / q_dot_max")
     return _save(fig, out, "plan")
+
+
+def plot_mjx_cop(runs: dict, dt: float, out: Path, stem: str, title: str = "") -> list[Path]:
+    """Measured (MJX contact forces) against desired CoP, x and y over time, one
+    line per method, single support shaded (the paper's Fig. 6).
+
+    ``runs`` maps a method name to its (rollout.Reference, rollout.RolloutLog)."""
+    from jaxcam.rollout import cop_error
+
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    fig, axes = plt.subplots(3, 1, figsize=(11, 7.5), sharex=True, gridspec_kw={"height_ratios": [2, 2, 1]})
+    colours = {"baseline": "C3", "cam": "C0"}
+    for i, (method, (ref, log)) in enumerate(runs.items()):
+        n = int(np.asarray(ref.valid).sum())
+        t = (np.arange(n) + 1) * dt  # log[k] is the state after step k
+        at_log = lambda a: np.concatenate([np.asarray(a)[1:], np.asarray(a)[-1:]])[:n]  # noqa: E731
+        cop, des, sup = np.asarray(log.cop)[:n], at_log(ref.cop_ref), at_log(ref.support)
+        for ax, j in zip(axes[:2], range(2)):
+            if i == 0:
+                ax.plot(t, des[:, j], "k", lw=1.5, label="desired p")
+            ax.plot(t, cop[:, j], color=colours.get(method, f"C{i}"), lw=1, label=f"measured, {method}")
+        err = np.abs(np.asarray(cop_error(ref, log)))[:n] * 1e3  # relative to the stance sole
+        ss = np.isin(sup, (1, 2))
+        axes[2].plot(t, np.where(ss, np.hypot(err[:, 0], err[:, 1]), np.nan), color=colours.get(method, f"C{i}"),
+                     lw=1, label=f"{method}: mean |e_x| {np.nanmean(np.where(ss, err[:, 0], np.nan)):.1f} mm, "
+                                 f"|e_y| {np.nanmean(np.where(ss, err[:, 1], np.nan)):.1f} mm")
+    for ax in axes:
+        _shade_single_support(ax, sup, dt)
+    axes[0].set_ylabel("CoP x [m]")
+    axes[1].set_ylabel("CoP y [m]")
+    axes[2].set_ylabel("|p_meas - p| [mm]\n(stance-sole frame)")
+    axes[2].set_xlabel("t [s]")
+    for ax in axes:
+        ax.legend(loc="upper left", fontsize=8)
+        ax.grid(alpha=0.3)
+    axes[0].set_title(("MJX rollout: measured against desired CoP" + (f" ({title})" if title else "")))
+    return _save(fig, out, stem)
+
+
+def _shade_single_support(ax, support: np.ndarray, dt: float) -> None:
+    ss = np.isin(support, (1, 2)).astype(int)
+    edges = np.flatnonzero(np.diff(np.r_[0, ss, 0]))
+    for a, b in zip(edges[::2], edges[1::2]):
+        ax.axvspan((a + 1) * dt, (b + 1) * dt, color="0.92", zorder=0)

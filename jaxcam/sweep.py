@@ -354,6 +354,8 @@ def run_sweep(cfg: SweepConfig, out: str | os.PathLike, resume: bool = False, pr
     elif parts.is_dir():
         for f in parts.glob("part_*.csv"):
             f.unlink()
+        for stale in ("mjx_table.csv", "mjx_summary.json"):  # rollouts of the old sweep
+            (out / stale).unlink(missing_ok=True)
     parts.mkdir(parents=True, exist_ok=True)
     _write_atomic(manifest_path, json.dumps({"digest": digest, "config": cfg.resolved()}, indent=2, default=str))
 
@@ -454,12 +456,34 @@ def collect(out: Path, cfg: SweepConfig, timing: dict | None = None) -> dict:
     header = ",".join(table_columns(cfg))
     lines = [header] + [ln for t in text for ln in t[1:]]
     _write_atomic(out / "table.csv", "\n".join(lines) + "\n")
+    merge_mjx_columns(out)
     rows = read_table(out / "table.csv")
     summary = summarize(rows, cfg)
     summary.update(timing or {"gaits_per_second": None})
     summary["complete"] = len(rows) == len(cfg.rows) * len(cfg.methods)
     _write_atomic(out / "summary.json", json.dumps(summary, indent=2, default=str))
     return summary
+
+
+def merge_mjx_columns(out: Path) -> None:
+    """Add the ``mjx_*`` columns of ``mjx_table.csv`` (``jaxcam validate``) to
+    table.csv, joined on (gait_index, method); rows not validated get them empty."""
+    out = Path(out)
+    extra_path = out / "mjx_table.csv"
+    if not extra_path.is_file():
+        return
+    with open(extra_path, newline="") as f:
+        extra = {(r["gait_index"], r["method"]): r for r in csv.DictReader(f)}
+    with open(out / "table.csv", newline="") as f:
+        reader = csv.DictReader(f)
+        cols = [c for c in reader.fieldnames if not c.startswith("mjx_")]
+        rows = list(reader)
+    new = [c for c in next(iter(extra.values()), {}) if c.startswith("mjx_")]
+    lines = [",".join(cols + new)]
+    for r in rows:
+        e = extra.get((r["gait_index"], r["method"]), {})
+        lines.append(",".join([r[c] for c in cols] + [e.get(c, "") for c in new]))
+    _write_atomic(out / "table.csv", "\n".join(lines) + "\n")
 
 
 def summarize(rows: list[dict], cfg: SweepConfig) -> dict[str, Any]:

@@ -22,6 +22,20 @@ def robot(request):
     return request.getfixturevalue(request.param)
 
 
+@pytest.fixture(scope="session")
+def straight(tmp_path_factory):
+    """The tiny sweep (tests/tiny_sweep.py) run once: (folder parent, config, summary, table rows).
+    Tests that write into the folder work on a copy."""
+    from tiny_sweep import write_sweep
+
+    from jaxcam.sweep import load_sweep, read_table, run_sweep
+
+    tmp = tmp_path_factory.mktemp("sweep")
+    cfg = load_sweep(write_sweep(tmp, "tiny"))
+    summary = run_sweep(cfg, tmp / "straight", progress=False)
+    return tmp, cfg, summary, read_table(tmp / "straight" / "table.csv")
+
+
 def random_state(robot, rng, spread=0.4):
     """A random (qpos, qvel): base anywhere, tilted; joints around nominal."""
     q = robot.q_nominal.copy()

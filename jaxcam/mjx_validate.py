@@ -1,0 +1,278 @@
+"""``jaxcam validate``: planned gaits walked in MJX (:mod:`jaxcam.rollout`), batched.
+
+Two inputs:
+
+- a plan.npz (``jaxcam plan --out``): its 1 kHz whole-body motion on the
+  physics grid, one rollout;
+- a sweep folder (``jaxcam sweep --out``): ``n`` of its sweep-feasible gaits,
+  spread over speed and always including each method's fastest, each planned
+  again on the physics grid by every chosen method (the sweep's own
+  settings), then rolled out in fixed-size batches (one compile for the batch
+  shape). The results go to ``mjx_table.csv`` (merged into ``table.csv`` as the
+  ``mjx_*`` columns; gaits not validated have them empty), ``mjx_summary.json``
+  (per method: validated, passed, the pass fraction of the sweep-feasible
+  gaits, measured CoP errors) and ``mjx_cop.png`` (measured against desired
+  CoP for one gait, as the paper's Fig. 6).
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from pathlib import Path
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from jaxcam import gait, planner, rollout, validate
+
+HOLD_SECONDS = 0.5  # the standing hold after each plan (falls after the last step count)
+
+
+def plan_on_grid(model: planner.PlannerModel, p: gait.GaitParams, st: gait.GaitStructure, method: str,
+                 settings: planner.PlannerSettings, max_iter: int, times: jax.Array):
+    """Algorithm 1 and the dense whole-body motion at ``times`` (clipped to the plan's end)."""
+    cp = planner.plan_cam(model, p, st, method=method, settings=settings, max_iter=max_iter)
+    m = validate.dense_motion(model, p, st, cp, jnp.minimum(times, cp.plan.t[-1]))
+    ok = jnp.all(cp.dyn.ik_converged) & jnp.all(m.ik_converged)
+    return {"qpos": m.qpos, "qvel": m.qvel, "qacc": m.qacc, "support": m.support, "cop_ref": m.cop_ref,
+            "com_ref": m.com, "duration": cp.plan.t[-1], "ik_ok": ok}
+
+
+def _cut(rm: rollout.RolloutModel, plan: dict, n_steps: int) -> rollout.Reference:
+    """One planned gait (a dict of arrays on the grid) as a Reference of n_steps."""
+    n = int(np.floor(float(plan["duration"]) / rm.dt + 1e-9)) + 1
+    t = np.arange(n) * rm.dt
+    return rollout.reference_from_motion(rm, t, *(np.asarray(plan[k])[:n] for k in ("qpos", "qvel", "qacc", "support",
+                                         "cop_ref", "com_ref")), n_steps=n_steps)
+
+
+class Runner:
+    """Batched rollouts of one robot with one batch shape (compiled once)."""
+
+    def __init__(self, rm: rollout.RolloutModel, batch: int, n_steps: int,
+                 settings: rollout.RolloutSettings | None = None):
+        self.rm, self.batch, self.n_steps = rm, batch, n_steps
+        self.settings = jax.tree_util.tree_map(jnp.asarray, settings or rollout.RolloutSettings())
+        self.fn = rollout.batch_rollout_fn(rm)
+        self.compiled = None
+        self.compile_seconds = 0.0
+        self.step_seconds = 0.0
+        self.env_steps = 0
+
+    def __call__(self, refs: list[rollout.Reference]):
+        """Roll out ``refs`` (any number) in batches; returns (logs, metrics) per ref."""
+        out_logs, out_met = [], []
+        for i in range(0, len(refs), self.batch):
+            chunk = refs[i: i + self.batch]
+            padded = chunk + [chunk[-1]] * (self.batch - len(chunk))  # fixed shape
+            stacked = rollout.stack_references(padded)
+            if self.compiled is None:
+                t0 = time.perf_counter()
+                self.compiled = self.fn.lower(self.settings, stacked).compile()
+                self.compile_seconds = time.perf_counter() - t0
+            t0 = time.perf_counter()
+            log, met = jax.device_get(jax.block_until_ready(self.compiled(self.settings, stacked)))
+            self.step_seconds += time.perf_counter() - t0
+            self.env_steps += self.batch * self.n_steps
+            for j in range(len(chunk)):
+                out_logs.append(jax.tree_util.tree_map(lambda a: a[j], log))
+                out_met.append({k: np.asarray(v[j]).item() for k, v in met.items()})
+        return out_logs, out_met
+
+    @property
+    def env_steps_per_second(self) -> float | None:
+        return self.env_steps / self.step_seconds if self.step_seconds > 0 else None
+
+
+# --- a single plan.npz ------------------------------------------------------------
+
+
+def validate_plan_file(path: str | Path, dt: float = 0.002, settings: rollout.RolloutSettings | None = None,
+                       out_dir: str | Path | None = None) -> dict:
+    """Roll out one plan.npz; returns the metrics (and writes mjx_cop.png to ``out_dir``)."""
+    import mujoco
+
+    plan = dict(np.load(path))
+    m = mujoco.MjModel.from_xml_string(str(plan["model_xml"]))
+    rm = rollout.rollout_model(m, plan["leg_dofs"], dt=dt)
+    n = rollout.grid_samples(rm, plan["t"]).shape[0] + int(round(HOLD_SECONDS / dt))
+    ref = rollout.reference_from_plan(rm, plan, n)
+    run = Runner(rm, 1, n, settings)
+    logs, met = run([ref])
+    method = json.loads(str(plan["metrics_json"])).get("method", "plan") if "metrics_json" in plan else "plan"
+    res = met[0] | {"method": method, "env_steps_per_second": run.env_steps_per_second,
+                    "compile_seconds": run.compile_seconds, "dt": dt}
+    if out_dir is not None:
+        from jaxcam.plots import plot_mjx_cop
+
+        res["figures"] = [str(p) for p in plot_mjx_cop({method: (ref, logs[0])}, dt, Path(out_dir), Path(path).stem)]
+    return res
+
+
+# --- a sweep folder ------------------------------------------------------------------
+
+
+def choose_gaits(rows: list[dict], methods: tuple[str, ...], n: int) -> list[int]:
+    """``n`` gait indices among the sweep-feasible ones (of any method), spread
+    evenly over speed, always including each method's fastest feasible gait."""
+    feas = [r for r in rows if r["feasible"] and r["method"] in methods]
+    if not feas:
+        return []
+    speed = {}
+    for r in feas:
+        speed[r["gait_index"]] = r["speed"]
+    must = []
+    for m in methods:
+        mine = [r for r in feas if r["method"] == m]
+        if mine:
+            must.append(max(mine, key=lambda r: (r["speed"], -r["gait_index"]))["gait_index"])
+    order = sorted(speed, key=lambda g: (speed[g], g))
+    picks = list(dict.fromkeys(must))
+    if n > len(picks):
+        rest = [g for g in order if g not in picks]
+        k = min(n - len(picks), len(rest))
+        picks += [rest[int(i)] for i in np.unique(np.round(np.linspace(0, len(rest) - 1, k)).astype(int))]
+    return sorted(picks, key=lambda g: (speed[g], g))
+
+
+MJX_TABLE = "mjx_table.csv"
+
+
+def validate_sweep(folder: str | Path, n: int = 16, methods: tuple[str, ...] | None = None, batch: int = 16,
+                   dt: float = 0.002, settings: rollout.RolloutSettings | None = None, progress: bool = True,
+                   plot_gait: int | None = None) -> dict:
+    """Validate ``n`` gaits of a sweep folder in MJX with each method (see the module docstring)."""
+    from jaxcam import sweep
+    from jaxcam.robot import load_robot
+
+    folder = Path(folder)
+    summary = json.loads((folder / "summary.json").read_text())
+    sweep_file = Path(summary["sweep_file"])
+    if not sweep_file.is_file():
+        raise FileNotFoundError(f"{folder}/summary.json names the sweep file {sweep_file}, which is not there "
+                                "(run jaxcam validate from where the sweep ran)")
+    cfg = sweep.load_sweep(sweep_file)
+    manifest = json.loads((folder / "manifest.json").read_text())
+    if manifest.get("digest") != cfg.digest():
+        raise ValueError(f"{sweep_file} changed since {folder} was computed (config digest differs)")
+    methods = tuple(cfg.methods if methods is None else methods)
+    for m in methods:
+        if m not in cfg.methods:
+            raise ValueError(f"--method: {m!r} not in the sweep's methods {list(cfg.methods)}")
+    rows = sweep.read_table(folder / "table.csv")
+    gaits = choose_gaits(rows, methods, n)
+    if plot_gait is not None:
+        if not 0 <= plot_gait < len(cfg.rows):
+            raise ValueError(f"--plot-gait: {plot_gait} not a gait_index of {folder} (0..{len(cfg.rows) - 1})")
+        gaits = sorted(set(gaits) | {plot_gait})
+    if not gaits:
+        raise ValueError(f"{folder}: no sweep-feasible gait to validate")
+    feasible = {(r["gait_index"], r["method"]): bool(r["feasible"]) for r in rows}
+
+    robot = load_robot(cfg.robot)
+    model = planner.planner_model(robot)
+    rm = rollout.rollout_model(robot.mj_model, robot.leg_dof_idx, dt=dt)
+    st, _, gcfg = gait.load_gait(cfg.gait)
+    base = dict(gcfg.get("params", {}) or {})
+    pset = jax.tree_util.tree_map(jnp.asarray, planner.PlannerSettings(tol=cfg.tol, qd_scale=cfg.qd_scale,
+                                                                         qdd_scale=cfg.qdd_scale))
+    params = [gait.make_params(st, **(base | cfg.rows[g])) for g in gaits]
+    durations = [float(gait.waypoint_times(p, st)[-1]) for p in params]
+    n_plan = int(np.floor(max(durations) / dt + 1e-9)) + 1
+    n_steps = n_plan + int(round(HOLD_SECONDS / dt))
+    times = jnp.arange(n_plan) * dt
+
+    t_start = time.perf_counter()
+    runner = Runner(rm, batch, n_steps, settings)
+    bar = None
+    if progress:
+        from tqdm import tqdm
+
+        bar = tqdm(total=len(gaits) * len(methods), unit="rollout", dynamic_ncols=True, desc="mjx validate")
+    results, kept, plan_s = [], {}, 0.0
+    for method in methods:
+        fn = jax.jit(jax.vmap(lambda p, s, _m=method: plan_on_grid(model, p, st, _m, s, cfg.max_iter, times),
+                              in_axes=(0, None)))
+        for i in range(0, len(gaits), batch):
+            idx = list(range(i, min(i + batch, len(gaits))))
+            pb = jax.tree_util.tree_map(lambda *a: jnp.stack(a), *([params[j] for j in idx]
+                                                                    + [params[idx[-1]]] * (batch - len(idx))))
+            t0 = time.perf_counter()
+            planned = jax.device_get(fn(pb, pset))
+            plan_s += time.perf_counter() - t0
+            one = [{k: v[j] for k, v in planned.items()} for j in range(len(idx))]
+            finite = [all(np.all(np.isfinite(p[k])) for k in ("qpos", "qvel", "qacc")) for p in one]
+            go = [j for j in range(len(idx)) if finite[j]]  # a plan that blew up is not rolled out
+            refs = [_cut(rm, one[j], n_steps) for j in go]
+            logs, met = runner(refs) if go else ([], [])
+            for j, gi in enumerate(idx):
+                g = gaits[gi]
+                r = {"gait_index": g, "method": method, "sweep_feasible": feasible.get((g, method), False),
+                     "plan_ik_ok": bool(planned["ik_ok"][j])}
+                if finite[j]:
+                    k = go.index(j)
+                    r |= met[k]
+                    kept[(g, method)] = (refs[k], logs[k])
+                else:
+                    r |= {key: np.nan for key in rollout.METRIC_KEYS} | {"mjx_ok": False, "mjx_fell": False}
+                results.append(r)
+            if bar is not None:
+                bar.update(len(idx))
+    if bar is not None:
+        bar.close()
+
+    cols = ["gait_index", "method", "sweep_feasible", "plan_ik_ok", *rollout.METRIC_KEYS]
+    results.sort(key=lambda r: (r["gait_index"], methods.index(r["method"])))
+    (folder / MJX_TABLE).write_text(sweep._rows_text(cols, results))
+    sweep.merge_mjx_columns(folder)
+
+    per = {}
+    for m in methods:
+        mine = [r for r in results if r["method"] == m]
+        sf = [r for r in mine if r["sweep_feasible"]]
+        ok = [r for r in sf if r["mjx_ok"]]
+        per[m] = {
+            "validated": len(mine), "sweep_feasible": len(sf), "mjx_passed": len(ok),
+            "mjx_pass_fraction_of_sweep_feasible": len(ok) / len(sf) if sf else None,
+            "mjx_cop_err_mean_x": float(np.mean([r["mjx_cop_err_mean_x"] for r in ok])) if ok else None,
+            "mjx_cop_err_mean_y": float(np.mean([r["mjx_cop_err_mean_y"] for r in ok])) if ok else None,
+            "plan_cop_err_mean_x": _mean_plan(rows, m, [r["gait_index"] for r in ok], "cop_err_mean_x"),
+            "plan_cop_err_mean_y": _mean_plan(rows, m, [r["gait_index"] for r in ok], "cop_err_mean_y"),
+        }
+    # the paired comparison: gaits every method planned feasibly and walked in MJX
+    by = {(r["gait_index"], r["method"]): r for r in results}
+    paired = [g for g in gaits if all(by[(g, m)]["sweep_feasible"] and by[(g, m)]["mjx_ok"] for m in methods)]
+    paired_err = {"gaits": paired} | {
+        f"{m}_mjx_cop_err_mean_{a}": float(np.mean([by[(g, m)][f"mjx_cop_err_mean_{a}"] for g in paired]))
+        if paired else None for m in methods for a in "xy"}
+    both = [g for g in gaits if all((g, m) in kept for m in methods)]
+    if plot_gait is None and both:
+        frontier = (summary.get("max_feasible_gait") or {}).get("baseline") or {}
+        plot_gait = frontier["gait_index"] if frontier.get("gait_index") in both else both[-1]
+    from jaxcam.plots import plot_mjx_cop
+
+    figs = []
+    if all((plot_gait, m) in kept for m in methods):
+        figs = plot_mjx_cop({m: kept[(plot_gait, m)] for m in methods}, dt, folder, "mjx_cop",
+                            title=f"gait {plot_gait}: {_describe(cfg, plot_gait)}")
+    out = {
+        "gaits": gaits, "methods": list(methods), "per_method": per, "paired": paired_err, "dt": dt, "batch": batch, "n_steps": n_steps,
+        "env_steps_per_second": runner.env_steps_per_second, "compile_seconds_rollout": runner.compile_seconds,
+        "plan_seconds_with_compile": plan_s, "wall_seconds": time.perf_counter() - t_start, "plot_gait": plot_gait,
+        "figures": [str(p) for p in figs],
+        "controller": dict(zip(rollout.RolloutSettings._fields, map(float, runner.settings))),
+    }
+    (folder / "mjx_summary.json").write_text(json.dumps(out, indent=2))
+    return out
+
+
+def _mean_plan(rows, method, gaits, key):
+    v = [r[key] for r in rows if r["method"] == method and r["gait_index"] in set(gaits)]
+    return float(np.mean(v)) if v else None
+
+
+def _describe(cfg, g: int) -> str:
+    r = cfg.rows[g]
+    return ", ".join(f"{k} {float(np.mean(np.asarray(v, float))):.3g}" for k, v in r.items())

@@ -1,0 +1,80 @@
+"""`jaxcam validate` on a tiny sweep: MJX rollouts of its gaits, the table's mjx columns, the summary."""
+
+import json
+import shutil
+
+import numpy as np
+import pytest
+
+from jaxcam import cli, rollout
+from jaxcam.mjx_validate import choose_gaits
+from jaxcam.sweep import collect, read_table
+
+
+@pytest.fixture(scope="module")
+def validated(straight, tmp_path_factory):
+    """The shared tiny sweep (conftest), copied, then `jaxcam validate --method cam` on it."""
+    tmp, cfg, _, before = straight
+    out = tmp_path_factory.mktemp("mjx") / "sweep"
+    shutil.copytree(tmp / "straight", out)
+    code = cli.main(["validate", str(out), "--n", "2", "--method", "cam", "--batch", "2", "--no-progress", "--json"])
+    return cfg, out, before, code
+
+
+def test_validate_writes_the_mjx_columns_and_summary(validated):
+    cfg, out, before, code = validated
+    assert code == 0
+    mjx = read_table(out / "mjx_table.csv")
+    assert list(mjx[0]) == ["gait_index", "method", "sweep_feasible", "plan_ik_ok", *rollout.METRIC_KEYS]
+    feasible = {(r["gait_index"], r["method"]) for r in before if r["feasible"]}
+    gaits = sorted({r["gait_index"] for r in mjx})
+    cam_ok = [r for r in before if r["method"] == "cam" and r["feasible"]]
+    assert len(gaits) == min(2, len(cam_ok)) and 1 not in gaits  # the unreachable 1.2 m step is never rolled out
+    assert all((g, "cam") in feasible for g in gaits)
+    assert max(cam_ok, key=lambda r: (r["speed"], -r["gait_index"]))["gait_index"] in gaits  # the fastest
+    assert {r["method"] for r in mjx} == {"cam"} and len(mjx) == 2
+    for r in mjx:
+        assert r["sweep_feasible"] == ((r["gait_index"], r["method"]) in feasible)
+        assert r["mjx_ok"] and not r["mjx_fell"], r  # short, slow steps: Talos walks them
+        assert 0.99 < r["mjx_fz_mean_over_mg"] < 1.01  # the floor carries the weight on average
+        assert r["mjx_torque_sat_share"] == 0.0
+    # the physics: the CoP measured from MJX's contact forces deviates from the desired
+    # one as the multi-body model of the plan predicted (eq. 6, the sweep's cop_err columns)
+    plan = {(r["gait_index"], r["method"]): r for r in before}
+    for r in mjx:
+        predicted = plan[(r["gait_index"], r["method"])]["cop_err_mean_x"]
+        assert abs(r["mjx_cop_err_mean_x"] - predicted) < 0.25 * predicted + 2e-3, (r, predicted)
+    # table.csv: the sweep's columns unchanged, mjx columns added (empty where not validated)
+    after = read_table(out / "table.csv")
+    nan = lambda v: "nan" if isinstance(v, float) and np.isnan(v) else v  # noqa: E731
+    for a, b in zip(after, before):
+        assert {k: nan(v) for k, v in a.items() if not k.startswith("mjx_")} == {k: nan(v) for k, v in b.items()}
+        assert (a["mjx_ok"] != "") == (a["gait_index"] in gaits and a["method"] == "cam")
+    summary = json.loads((out / "mjx_summary.json").read_text())
+    for m in ("cam",):
+        pm = summary["per_method"][m]
+        sf = [r for r in mjx if r["method"] == m and r["sweep_feasible"]]
+        assert pm["sweep_feasible"] == len(sf) and pm["mjx_passed"] == sum(r["mjx_ok"] for r in sf)
+    assert (out / "mjx_cop.png").is_file()
+    # rebuilding the table (a resumed sweep) keeps the rollouts' columns
+    collect(out, cfg)
+    assert "mjx_ok" in read_table(out / "table.csv")[0]
+
+
+def test_choose_gaits_spreads_over_speed_and_keeps_each_fastest():
+    rows = [{"gait_index": i, "method": m, "feasible": f, "speed": s}
+            for i, (s, fb, fc) in enumerate([(0.1, 1, 1), (0.2, 1, 1), (0.3, 1, 1), (0.4, 0, 1), (0.5, 0, 0)])
+            for m, f in (("baseline", fb), ("cam", fc))]
+    assert choose_gaits(rows, ("baseline", "cam"), 2) == [2, 3]  # each method's fastest feasible
+    assert choose_gaits(rows, ("baseline", "cam"), 3) == [0, 2, 3]
+    assert choose_gaits(rows, ("baseline",), 10) == [0, 1, 2]
+    assert choose_gaits([r | {"feasible": False} for r in rows], ("cam",), 3) == []
+
+
+def test_validate_refuses_bad_arguments(tmp_path, capsys):
+    assert cli.main(["validate", str(tmp_path)]) == 2
+    assert "neither a plan.npz nor" in capsys.readouterr().err
+    assert cli.main(["validate", str(tmp_path), "--method", "ecmp"]) == 2
+    assert "--method" in capsys.readouterr().err
+    assert cli.main(["validate", str(tmp_path), "--dt", "0.01"]) == 2
+    assert "--dt" in capsys.readouterr().err
