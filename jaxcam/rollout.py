@@ -4,8 +4,8 @@ The controller is the tracking controller of a torque-controlled humanoid:
 
   tau = tau_ff(t) + K_p (q_ref(t) - q) + K_d (q_dot_ref(t) - q_dot),  clipped to the motors' ranges,
 
-on every actuated joint (stiffer and better damped on the legs). ``tau_ff`` is the contact-consistent inverse
-dynamics of the planned whole-body motion (:func:`feedforward`, MuJoCo C's
+on every actuated joint (stiffer and better damped on the legs). ``tau_ff`` is
+the contact-consistent inverse dynamics of the planned whole-body motion (:func:`feedforward`, MuJoCo C's
 ``mj_inverse`` on the reference): the generalized force ``M q_ddot + c`` of the
 plan, minus what the stance soles' contact wrenches supply. The wrenches
 make up the six unactuated base rows exactly; in double support the
@@ -44,8 +44,11 @@ import mujoco
 import numpy as np
 from mujoco import mjx
 
+from jaxcam.gait import SUPPORT_DOUBLE, SUPPORT_FLIGHT, SUPPORT_LEFT, SUPPORT_RIGHT
+
 SIDES = ("left", "right")
-SUPPORT_FEET = {0: (0, 1), 1: (0,), 2: (1,), 3: ()}  # gait.SUPPORT_*: double, left, right, flight
+# the soles (0 left, 1 right) in contact in each support phase of the plan
+SUPPORT_FEET = {SUPPORT_DOUBLE: (0, 1), SUPPORT_LEFT: (0,), SUPPORT_RIGHT: (1,), SUPPORT_FLIGHT: ()}
 
 
 class RolloutSettings(NamedTuple):
@@ -67,7 +70,7 @@ class Reference(NamedTuple):
     qpos: jax.Array  # (N, nq)
     qvel: jax.Array  # (N, nv)
     tau_ff: jax.Array  # (N, nu) contact-consistent inverse dynamics (actuator order)
-    support: jax.Array  # (N,) int 0 double, 1 left, 2 right, 3 flight
+    support: jax.Array  # (N,) int gait.SUPPORT_*: 0 double, 1 left, 2 right, 3 flight
     cop_ref: jax.Array  # (N, 3) the planned (desired) CoP
     com_ref: jax.Array  # (N, 3)
     sole_ref: jax.Array  # (N, 2, 2) planned sole-centre xy, left first
@@ -358,8 +361,8 @@ def cop_error(ref: Reference, log: RolloutLog) -> jax.Array:
     as CoP error. Outside single support the plain world-frame difference."""
     nxt = lambda a: jnp.concatenate([a[1:], a[-1:]])  # noqa: E731  (log[k] is at time (k + 1) dt)
     support = nxt(ref.support)
-    stance = jnp.where(support == 2, 1, 0)
-    ss = (support == 1) | (support == 2)
+    stance = jnp.where(support == SUPPORT_RIGHT, 1, 0)
+    ss = (support == SUPPORT_LEFT) | (support == SUPPORT_RIGHT)
     rows = jnp.arange(support.shape[0])
     offset = jnp.where(ss[:, None], log.sole[rows, stance] - nxt(ref.sole_ref)[rows, stance], 0.0)
     return log.cop[:, :2] - offset - nxt(ref.cop_ref)[:, :2]
@@ -381,7 +384,7 @@ def rollout_metrics(rm: RolloutModel, s: RolloutSettings, ref: Reference, log: R
     alive = jnp.arange(n) < k_fall
     valid = nxt(ref.valid) & alive
     support = nxt(ref.support)
-    ss = valid & ((support == 1) | (support == 2))
+    ss = valid & ((support == SUPPORT_LEFT) | (support == SUPPORT_RIGHT))
     e = cop_error(ref, log)
     ss = ss & jnp.all(jnp.isfinite(e), axis=1)  # no CoP without contact (a stance foot in the air)
     err = jnp.where(ss[:, None], jnp.abs(e), 0.0)
@@ -389,7 +392,8 @@ def rollout_metrics(rm: RolloutModel, s: RolloutSettings, ref: Reference, log: R
     com_err = jnp.linalg.norm(log.com - nxt(ref.com_ref), axis=1)
     # where each planned stance sole actually is (world frame; a short landing or slip shows here)
     placement = jnp.linalg.norm(log.sole - nxt(ref.sole_ref), axis=2)
-    stance = jnp.stack([(support == 0) | (support == 1), (support == 0) | (support == 2)], axis=1)
+    stance = jnp.stack([(support == SUPPORT_DOUBLE) | (support == SUPPORT_LEFT),
+                        (support == SUPPORT_DOUBLE) | (support == SUPPORT_RIGHT)], axis=1)
     vf = valid.astype(log.base_z.dtype)
     weight = rm.mass * rm.gravity
     return {
