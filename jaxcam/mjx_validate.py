@@ -218,14 +218,14 @@ def validate_sweep(folder: str | Path, n: int = 16, methods: tuple[str, ...] | N
                 else:
                     r |= {key: np.nan for key in rollout.METRIC_KEYS} | {"mjx_ok": False, "mjx_fell": False}
                 results.append(r)
+            _write_table(folder, results, methods)  # after every batch: an interrupted run keeps what it did
             if bar is not None:
                 bar.update(len(idx))
     if bar is not None:
         bar.close()
 
-    cols = ["gait_index", "method", "sweep_feasible", "plan_ik_ok", *rollout.METRIC_KEYS]
     results.sort(key=lambda r: (r["gait_index"], methods.index(r["method"])))
-    (folder / MJX_TABLE).write_text(sweep._rows_text(cols, results))
+    _write_table(folder, results, methods)
     sweep.merge_mjx_columns(folder)
 
     per = {}
@@ -258,7 +258,8 @@ def validate_sweep(folder: str | Path, n: int = 16, methods: tuple[str, ...] | N
         figs = plot_mjx_cop({m: kept[(plot_gait, m)] for m in methods}, dt, folder, "mjx_cop",
                             title=f"gait {plot_gait}: {_describe(cfg, plot_gait)}")
     out = {
-        "gaits": gaits, "methods": list(methods), "per_method": per, "paired": paired_err, "dt": dt, "batch": batch, "n_steps": n_steps,
+        "gaits": gaits, "methods": list(methods), "per_method": per, "paired": paired_err,
+        "dt": dt, "batch": batch, "n_steps": n_steps,
         "env_steps_per_second": runner.env_steps_per_second, "compile_seconds_rollout": runner.compile_seconds,
         "plan_seconds_with_compile": plan_s, "wall_seconds": time.perf_counter() - t_start, "plot_gait": plot_gait,
         "figures": [str(p) for p in figs],
@@ -266,6 +267,14 @@ def validate_sweep(folder: str | Path, n: int = 16, methods: tuple[str, ...] | N
     }
     (folder / "mjx_summary.json").write_text(json.dumps(out, indent=2))
     return out
+
+
+def _write_table(folder: Path, results: list[dict], methods: tuple[str, ...]) -> None:
+    from jaxcam import sweep
+
+    cols = ["gait_index", "method", "sweep_feasible", "plan_ik_ok", *rollout.METRIC_KEYS]
+    rows = sorted(results, key=lambda r: (r["gait_index"], methods.index(r["method"])))
+    sweep._write_atomic(folder / MJX_TABLE, sweep._rows_text(cols, rows))
 
 
 def _mean_plan(rows, method, gaits, key):
