@@ -44,8 +44,8 @@ def _cut(rm: rollout.RolloutModel, plan: dict, n_steps: int) -> rollout.Referenc
     """One planned gait (a dict of arrays on the grid) as a Reference of n_steps."""
     n = int(np.floor(float(plan["duration"]) / rm.dt + 1e-9)) + 1
     t = np.arange(n) * rm.dt
-    return rollout.reference_from_motion(rm, t, *(np.asarray(plan[k])[:n] for k in ("qpos", "qvel", "qacc", "support",
-                                         "cop_ref", "com_ref")), n_steps=n_steps)
+    return rollout.reference_from_motion(rm, t, *(np.asarray(plan[k])[:n] for k in rollout.MOTION_KEYS),
+                                         n_steps=n_steps)
 
 
 class Runner:

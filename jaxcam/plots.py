@@ -149,9 +149,8 @@ def plot_mjx_cop(runs: dict, dt: float, out: Path, stem: str, title: str = "") -
     colours = {"baseline": "C3", "cam": "C0"}
     for i, (method, (ref, log)) in enumerate(runs.items()):
         n = int(np.asarray(ref.valid).sum())
-        t = (np.arange(n) + 1) * dt  # log[k] is the state after step k
-        at_log = lambda a: np.concatenate([np.asarray(a)[1:], np.asarray(a)[-1:]])[:n]  # noqa: E731
-        cop, des, sup = np.asarray(log.cop)[:n], at_log(ref.cop_ref), at_log(ref.support)
+        t = np.arange(n) * dt  # row k of the log is time k dt
+        cop, des, sup = np.asarray(log.cop)[:n], np.asarray(ref.cop_ref)[:n], np.asarray(ref.support)[:n]
         for ax, j in zip(axes[:2], range(2)):
             if i == 0:
                 ax.plot(t, des[:, j], "k", lw=1.5, label="desired p")
@@ -178,4 +177,4 @@ def _shade_single_support(ax, support: np.ndarray, dt: float) -> None:
     ss = np.isin(support, (1, 2)).astype(int)
     edges = np.flatnonzero(np.diff(np.r_[0, ss, 0]))
     for a, b in zip(edges[::2], edges[1::2]):
-        ax.axvspan((a + 1) * dt, (b + 1) * dt, color="0.92", zorder=0)
+        ax.axvspan(a * dt, b * dt, color="0.92", zorder=0)

@@ -78,7 +78,9 @@ class Reference(NamedTuple):
 
 
 class RolloutLog(NamedTuple):
-    """Per-step measurements of one rollout (after each physics step)."""
+    """Per-step measurements of one rollout. Row k is time k dt: MuJoCo's step
+    evaluates positions and contact forces at the state it starts from (the
+    forces that act over [k dt, (k + 1) dt]) and then integrates."""
 
     cop: jax.Array  # (N, 3) measured CoP on the floor
     force: jax.Array  # (N, 3) total contact force on the robot, world frame
@@ -215,6 +217,9 @@ def feedforward(rm: RolloutModel, qpos: np.ndarray, qvel: np.ndarray, qacc: np.n
     return tau, wrench, resid, soles
 
 
+MOTION_KEYS = ("qpos", "qvel", "qacc", "support", "cop_ref", "com_ref")  # the plan arrays a Reference needs
+
+
 def reference_from_motion(rm: RolloutModel, t: np.ndarray, qpos: np.ndarray, qvel: np.ndarray, qacc: np.ndarray,
                           support: np.ndarray, cop_ref: np.ndarray, com_ref: np.ndarray, n_steps: int) -> Reference:
     """A plan's samples (on the grid t = k dt, k = 0..) as a :class:`Reference` of
@@ -256,8 +261,7 @@ def reference_from_plan(rm: RolloutModel, plan: dict, n_steps: int | None = None
     t = np.asarray(plan["t"], dtype=float)
     idx = grid_samples(rm, t)
     n = idx.shape[0] if n_steps is None else n_steps
-    return reference_from_motion(rm, t[idx], *(np.asarray(plan[k])[idx] for k in ("qpos", "qvel", "qacc", "support",
-                                 "cop_ref", "com_ref")), n_steps=n)
+    return reference_from_motion(rm, t[idx], *(np.asarray(plan[k])[idx] for k in MOTION_KEYS), n_steps=n)
 
 
 def standing_reference(rm: RolloutModel, qpos: np.ndarray, n_steps: int) -> Reference:
@@ -335,7 +339,7 @@ def rollout(rm: RolloutModel, s: RolloutSettings, ref: Reference) -> RolloutLog:
         u, sat = control(rm, s, ref_k, d)
         dn = mjx.step(rm.mx, d.replace(ctrl=u))
         dn = jax.tree_util.tree_map(lambda a, b: b.astype(a.dtype), d, dn)  # keep the carry's dtypes (x64)
-        q_next = ref.qpos[jnp.minimum(k + 1, ref.qpos.shape[0] - 1)]  # the reference at the new time
+        # dn's positions and contact forces are those of d's state (a step evaluates, then integrates)
         cop, force, fz = measured_cop(rm, dn)
         xy = dn.site_xpos[sites, :2]
         loaded = fz > s.load_share * weight
@@ -344,7 +348,7 @@ def rollout(rm: RolloutModel, s: RolloutSettings, ref: Reference) -> RolloutLog:
         rec = RolloutLog(
             cop=cop, force=force, foot_fz=fz, com=dn.subtree_com[rm.root_body], base_z=dn.xpos[rm.root_body, 2],
             tilt=jnp.arccos(jnp.clip(z_axis, -1.0, 1.0)), min_body_z=jnp.min(dn.xpos[jnp.asarray(rm.upper_bodies), 2]),
-            q_err=jnp.max(jnp.abs(dn.qpos[rm.leg_qpos] - q_next[rm.leg_qpos])),
+            q_err=jnp.max(jnp.abs(d.qpos[rm.leg_qpos] - ref_k.qpos[rm.leg_qpos])),
             slip=slip, saturated=sat, sole=xy,
         )
         return (dn, slip, xy), rec
@@ -359,13 +363,12 @@ def cop_error(ref: Reference, log: RolloutLog) -> jax.Array:
     actual sole for the measured CoP, the planned one for the desired): what a
     foot's force-torque sensor sees, so that a sole that slipped does not count
     as CoP error. Outside single support the plain world-frame difference."""
-    nxt = lambda a: jnp.concatenate([a[1:], a[-1:]])  # noqa: E731  (log[k] is at time (k + 1) dt)
-    support = nxt(ref.support)
+    support = ref.support
     stance = jnp.where(support == SUPPORT_RIGHT, 1, 0)
     ss = (support == SUPPORT_LEFT) | (support == SUPPORT_RIGHT)
     rows = jnp.arange(support.shape[0])
-    offset = jnp.where(ss[:, None], log.sole[rows, stance] - nxt(ref.sole_ref)[rows, stance], 0.0)
-    return log.cop[:, :2] - offset - nxt(ref.cop_ref)[:, :2]
+    offset = jnp.where(ss[:, None], log.sole[rows, stance] - ref.sole_ref[rows, stance], 0.0)
+    return log.cop[:, :2] - offset - ref.cop_ref[:, :2]
 
 
 def rollout_metrics(rm: RolloutModel, s: RolloutSettings, ref: Reference, log: RolloutLog) -> dict[str, jax.Array]:
@@ -373,25 +376,23 @@ def rollout_metrics(rm: RolloutModel, s: RolloutSettings, ref: Reference, log: R
     measured-against-desired CoP over single support (:func:`cop_error`: mean
     |error| and max, x and y), slip, tracking and saturation, all over the plan
     (the standing hold after it counts only for falling)."""
-    # log[k] is the state after step k, i.e. at time (k + 1) dt; compare with the reference there
-    nxt = lambda a: jnp.concatenate([a[1:], a[-1:]])  # noqa: E731
-    base_ref = nxt(ref.qpos[:, 2])
+    base_ref = ref.qpos[:, 2]
     fell_k = ((log.base_z < base_ref - s.fall_height) | (log.tilt > s.fall_tilt)
               | (log.min_body_z < s.body_clearance) | ~jnp.isfinite(log.base_z))  # a blown-up state is a fall
     fell = jnp.any(fell_k)
     n = ref.qpos.shape[0]
     k_fall = jnp.where(fell, jnp.argmax(fell_k), n)
     alive = jnp.arange(n) < k_fall
-    valid = nxt(ref.valid) & alive
-    support = nxt(ref.support)
+    valid = ref.valid & alive
+    support = ref.support
     ss = valid & ((support == SUPPORT_LEFT) | (support == SUPPORT_RIGHT))
     e = cop_error(ref, log)
     ss = ss & jnp.all(jnp.isfinite(e), axis=1)  # no CoP without contact (a stance foot in the air)
     err = jnp.where(ss[:, None], jnp.abs(e), 0.0)
     n_ss = jnp.maximum(jnp.sum(ss), 1)
-    com_err = jnp.linalg.norm(log.com - nxt(ref.com_ref), axis=1)
+    com_err = jnp.linalg.norm(log.com - ref.com_ref, axis=1)
     # where each planned stance sole actually is (world frame; a short landing or slip shows here)
-    placement = jnp.linalg.norm(log.sole - nxt(ref.sole_ref), axis=2)
+    placement = jnp.linalg.norm(log.sole - ref.sole_ref, axis=2)
     stance = jnp.stack([(support == SUPPORT_DOUBLE) | (support == SUPPORT_LEFT),
                         (support == SUPPORT_DOUBLE) | (support == SUPPORT_RIGHT)], axis=1)
     vf = valid.astype(log.base_z.dtype)
@@ -399,7 +400,7 @@ def rollout_metrics(rm: RolloutModel, s: RolloutSettings, ref: Reference, log: R
     return {
         "mjx_ok": ~fell,
         "mjx_fell": fell,
-        "mjx_t_fall": jnp.where(fell, (k_fall + 1) * rm.dt, jnp.nan),
+        "mjx_t_fall": jnp.where(fell, k_fall * rm.dt, jnp.nan),
         "mjx_cop_err_mean_x": jnp.sum(err[:, 0]) / n_ss,
         "mjx_cop_err_mean_y": jnp.sum(err[:, 1]) / n_ss,
         "mjx_cop_err_max_x": jnp.max(err[:, 0]),

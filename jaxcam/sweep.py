@@ -479,11 +479,8 @@ def merge_mjx_columns(out: Path) -> None:
         cols = [c for c in reader.fieldnames if not c.startswith("mjx_")]
         rows = list(reader)
     new = [c for c in next(iter(extra.values()), {}) if c.startswith("mjx_")]
-    lines = [",".join(cols + new)]
-    for r in rows:
-        e = extra.get((r["gait_index"], r["method"]), {})
-        lines.append(",".join([r[c] for c in cols] + [e.get(c, "") for c in new]))
-    _write_atomic(out / "table.csv", "\n".join(lines) + "\n")
+    merged = [r | {c: extra.get((r["gait_index"], r["method"]), {}).get(c, "") for c in new} for r in rows]
+    _write_atomic(out / "table.csv", _rows_text(cols + new, merged))
 
 
 def summarize(rows: list[dict], cfg: SweepConfig) -> dict[str, Any]:
