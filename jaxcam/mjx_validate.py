@@ -197,8 +197,8 @@ def validate_sweep(folder: str | Path, n: int = 16, methods: tuple[str, ...] | N
                               in_axes=(0, None)))
         for i in range(0, len(gaits), batch):
             idx = list(range(i, min(i + batch, len(gaits))))
-            pb = jax.tree_util.tree_map(lambda *a: jnp.stack(a), *([params[j] for j in idx]
-                                                                    + [params[idx[-1]]] * (batch - len(idx))))
+            rows_b = [cfg.rows[gaits[j]] for j in idx]
+            pb = sweep.gait_batch(st, base, rows_b + [rows_b[-1]] * (batch - len(idx)))  # fixed shape
             t0 = time.perf_counter()
             planned = jax.device_get(fn(pb, pset))
             plan_s += time.perf_counter() - t0
