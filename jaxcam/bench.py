@@ -5,8 +5,12 @@ time is measured apart (AOT ``lower().compile()``); outputs are
 ``block_until_ready``; the steady state is the best of ``repeats`` calls.
 The gait varies across the batch (step length +-5 %, t_ss +-3 %), so no
 plan is shared. The stage breakdown times each stage of one Algorithm-1
-iteration on the same batch, jitted alone: DCM (eqs. 9-12), IK at all
-waypoints, CMM and task terms at all waypoints (given q), and the swing QPs.
+iteration on the same batch, jitted alone, at the samples of one iteration
+(the waypoints, and with the swing QP the single-support midpoints too):
+DCM (eqs. 9-12); "dynamics", computeIKwithCMM along them (the loop's scan,
+eq. 17); its two halves alone, "ik" (each sample from the warm start the
+scan gave it) and "cmm" (J, J^-1, the joint rates, A_l and the time
+derivatives at the IK solutions); and the swing QPs (build and ADMM).
 """
 
 from __future__ import annotations
@@ -20,7 +24,6 @@ import jax.numpy as jnp
 import numpy as np
 
 from jaxcam import dcm, gait, planner
-from jaxcam.centroidal import task_terms
 from jaxcam.solvers import ik
 
 
@@ -58,39 +61,62 @@ def bench_planner(robot, st: gait.GaitStructure, p: gait.GaitParams, batch: int 
     compile_s, total = _time(plans, (pb,), repeats)
 
     # --- stage breakdown (one iteration's work, same batch) ---
+    # the samples of one iteration: waypoints (+ single-support midpoints with the swing QP), time order
+    use_swing = method in ("swing", "cam")
     W0 = jax.vmap(lambda q: planner.default_swing_waypoints(q, st))(pb)
     plan0 = jax.vmap(lambda q: dcm.plan_dcm(q, st))(pb)
-    dyn0, mid0 = jax.jit(jax.vmap(lambda q, pl, w: planner.waypoint_and_midpoint_dynamics(model, q, st, pl, w)))(
-        pb, plan0, W0)
+    if use_swing:
+        samples = jax.jit(jax.vmap(lambda pl: planner.dynamics_samples(st, pl)))(plan0)
+    else:
+        samples = (plan0.X, plan0.Xd, plan0.Xdd, plan0.t)
 
-    def stage_ik(pb, plan, W):
-        def one(q, pl, w):
-            def step(q_prev, i):
-                tp = planner.task_point(model, q, st, w, pl.X[i], pl.Xd[i], pl.Xdd[i], pl.t[i])
-                r = ik.whole_body_ik(model.tree, model.spec, q_prev, tp.targets)
-                return r.q, r.residual_norm
-            return jax.lax.scan(step, model.q_nominal, jnp.arange(pl.t.shape[0]))[1]
-        return jax.vmap(one)(pb, plan, W)
+    def stage_dynamics(pb, W, X, Xd, Xdd, t):  # computeIKwithCMM along the samples (the loop's scan)
+        return jax.vmap(lambda q, w, *c: planner.dynamics_along(model, q, st, w, *c, model.q_nominal))(
+            pb, W, X, Xd, Xdd, t)
 
-    def stage_cmm(q, qd):
-        # one flat vmap over (batch x waypoints): a nested vmap of task_terms hit an XLA
-        # algebraic-simplifier RET_CHECK at batch 256 (jaxlib 0.10.2)
-        flat = lambda a: a.reshape((-1,) + a.shape[2:])  # noqa: E731
-        f = jax.vmap(lambda a, b: task_terms(model.tree, a, b, model.spec.sole_sites).A_G_dot)
-        return f(flat(q), flat(qd))
+    dyn0 = jax.jit(stage_dynamics)(pb, W0, *samples)
+    # each sample's task targets, and the IK warm start the scan gave it
+    tps = jax.jit(jax.vmap(lambda q, w, X, Xd, Xdd, t: jax.vmap(
+        lambda *c: planner.task_point(model, q, st, w, *c))(X, Xd, Xdd, t)))(pb, W0, *samples)
+    shift = lambda a, first: jnp.concatenate([jnp.broadcast_to(first, a[:, :1].shape), a[:, :-1]], axis=1)  # noqa: E731
+    zero = jnp.zeros(model.tree.nv)
+    t = samples[3]
+    q_warm = jax.jit(jax.vmap(jax.vmap(lambda q, qd, qdd, dt: planner.predict_configuration(model, q, qd, qdd, dt))))(
+        shift(dyn0.q, model.q_nominal), shift(dyn0.qd, zero), shift(dyn0.qdd, zero), t - shift(t, t[:, :1]))
+    # one flat vmap over (batch x samples): a nested vmap of the task terms hit an XLA
+    # algebraic-simplifier RET_CHECK at batch 256 (jaxlib 0.10.2)
+    def flat(tree):
+        return jax.tree_util.tree_map(lambda a: a.reshape((a.shape[0] * a.shape[1],) + a.shape[2:]), tree)
 
-    def stage_qp(pb, plan, dyn, mid, W):
+    def stage_ik(tps, q_warm):
+        solve = lambda tp, q0: ik.whole_body_ik(model.tree, model.spec, q0, tp.targets)  # noqa: E731
+        return jax.vmap(solve)(flat(tps), flat(q_warm))
+
+    res0 = jax.jit(stage_ik)(tps, q_warm)
+
+    def stage_cmm(tps, res):  # J, J^-1, rates, A_l, A_l_dot and J_dot at the IK solutions
+        return jax.vmap(lambda tp, r: planner.rates_and_cmm(model, tp, r).cam_rate)(flat(tps), res)
+
+    def stage_qp(pb, plan, dyn, W):
         L, Ld = gait.cam_waypoints(st)
-        f = lambda q, pl, d, md, w: planner._swing_update(model, q, st, pl, d, md, w, w, s, L, Ld)[0].W  # noqa: E731
-        return jax.vmap(f)(pb, plan, dyn, mid, W)
+        n_w = st.n_waypoints
+        _, where = planner.midpoint_order(st)
+        idx = planner.swing_phase_indices(st)
+
+        def one(q, pl, d, w):
+            at_w = jax.tree_util.tree_map(lambda a: a[where[:n_w]], d)
+            at_mid = jax.tree_util.tree_map(lambda a: a[where[n_w:]].reshape(idx[:, 1:].shape + a.shape[1:]), d)
+            return planner._swing_update(model, q, st, pl, at_w, at_mid, w, w, s, L, Ld)[0].W
+        return jax.vmap(one)(pb, plan, dyn, W)
 
     stages = {
         "dcm": _time(lambda pb: jax.vmap(lambda q: dcm.plan_dcm(q, st).X)(pb), (pb,), repeats),
-        "ik": _time(stage_ik, (pb, plan0, W0), repeats),
-        "cmm": _time(stage_cmm, (dyn0.q, dyn0.qd), repeats),
+        "dynamics": _time(stage_dynamics, (pb, W0, *samples), repeats),
+        "ik": _time(stage_ik, (tps, q_warm), repeats),
+        "cmm": _time(stage_cmm, (tps, res0), repeats),
     }
-    if method in ("swing", "cam"):
-        stages["qp"] = _time(stage_qp, (pb, plan0, dyn0, mid0, W0), repeats)
+    if use_swing:
+        stages["qp"] = _time(stage_qp, (pb, plan0, dyn0, W0), repeats)
     return {
         "robot": robot.name, "batch": batch, "method": method, "iterations": max_iter,
         "waypoints": st.n_waypoints, "plans_per_second": batch / total, "ms_per_plan": 1e3 * total / batch,

@@ -89,7 +89,10 @@ class TaskTerms(NamedTuple):
     A_G_dot: jax.Array
 
 
-def _terms(tree: KinTree, qpos: jax.Array, sites: Sequence[int], base_body: int):
+def task_jacobians(tree: KinTree, qpos: jax.Array, sites: Sequence[int], base_body: int = 1):
+    """(poses, Jacobians) of :class:`TaskTerms` without the time derivatives:
+    ((com, site_xpos, site_xmat, base_xpos, base_xmat), (J_com, J_base, J_sites, A_G)).
+    Linearise it (``jax.linearize``) to get the derivatives along any q_dot."""
     fr = forward_kinematics(tree, qpos)
     comp = composite_inertias(tree, fr)
     J_com = com_jacobian(tree, fr, comp)
@@ -109,5 +112,5 @@ def task_terms(
     ``sites`` and ``base_body`` are static indices (tuples of ints).
     """
     dq = qpos_derivative(tree, qpos, qvel)
-    (poses, jacs), (_, djacs) = jax.jvp(lambda q: _terms(tree, q, tuple(sites), base_body), (qpos,), (dq,))
+    (poses, jacs), (_, djacs) = jax.jvp(lambda q: task_jacobians(tree, q, tuple(sites), base_body), (qpos,), (dq,))
     return TaskTerms(*poses, *jacs, *djacs)

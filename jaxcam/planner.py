@@ -23,7 +23,7 @@ import numpy as np
 
 from jaxcam import dcm, gait, kinematics as kin, swing
 from jaxcam.rotations import euler_angular, euler_rotation, rz as _rz
-from jaxcam.centroidal import task_terms
+from jaxcam.centroidal import task_jacobians
 from jaxcam import swing_qp
 from jaxcam.solvers import ADMMSettings, QPSolution, Status, ik
 from jaxcam.solvers.fixed_point import FixedPointIteration
@@ -161,52 +161,113 @@ class WaypointDynamics(NamedTuple):
     A_l_dot: jax.Array
     J: jax.Array  # (k, nv) task Jacobian
     J_dot: jax.Array
+    J_inv: jax.Array  # (nv, k) J^-1 (J square): J# of eqs. (19) and (20)
     cam: jax.Array  # (3,) l_c = A_l q_dot   (eq. 19)
     cam_rate: jax.Array  # (3,) l_c_dot = A_l q_ddot + A_l_dot q_dot   (eq. 20)
     ik_residual: jax.Array
     ik_converged: jax.Array
+    ik_iterations: jax.Array
 
 
-def _task_jacobian_dot(model: PlannerModel, terms) -> jax.Array:
-    n_f = len(model.spec.posture_qpos)
-    rows = [terms.J_com_dot, terms.J_base_dot[3:]]
+def _task_jacobian(model: PlannerModel, J_com, J_base, J_sites, rate: bool = False) -> jax.Array:
+    """(k, nv) task Jacobian in the row order of the module docstring from the
+    frame Jacobians (world-frame angular rows), or with ``rate`` its time
+    derivative from theirs (the free-joint rows are constant selections)."""
+    sel = np.zeros((len(model.spec.posture_dof), J_com.shape[1]))
+    if not rate:
+        sel[np.arange(sel.shape[0]), np.asarray(model.spec.posture_dof, dtype=int)] = 1.0
+    rows = [J_com, J_base[3:]]
     for k in range(2):
-        rows += [terms.J_sites_dot[k, :3], terms.J_sites_dot[k, 3:]]
-    rows.append(jnp.zeros((n_f, terms.J_com.shape[1]), terms.J_com.dtype))
-    return jnp.concatenate(rows)
+        rows += [J_sites[k, :3], J_sites[k, 3:]]
+    return jnp.concatenate(rows + [jnp.asarray(sel, J_com.dtype)])
 
 
 def compute_ik_with_cmm(model: PlannerModel, tp: TaskPoint, q0: jax.Array,
                         ik_settings: ik.IKSettings | None = None) -> WaypointDynamics:
-    """Eq. (17): IK to q (warm start q0), then J, J_dot, A_l, A_l_dot at (q, q_dot)."""
+    """Eq. (17): IK to q (warm start q0), then :func:`rates_and_cmm` at q."""
     res = ik.whole_body_ik(model.tree, model.spec, q0, tp.targets, ik_settings)
-    _, J = ik.whole_body_residual(model.tree, model.spec, res.q, tp.targets)
-    qd = jnp.linalg.solve(J, tp.xd)  # J square (18 + n_f rows): J# = J^-1
-    terms = task_terms(model.tree, res.q, qd, model.spec.sole_sites, model.spec.base_body)
-    J_dot = _task_jacobian_dot(model, terms)
-    qdd = jnp.linalg.solve(J, tp.xdd - J_dot @ qd)
-    A_l, A_l_dot = terms.A_G[3:], terms.A_G_dot[3:]
+    return rates_and_cmm(model, tp, res)
+
+
+def rates_and_cmm(model: PlannerModel, tp: TaskPoint, res: ik.IKResult) -> WaypointDynamics:
+    """The second half of computeIKwithCMM (eq. 17) at the IK solution res.q:
+    q_dot, q_ddot from the square task Jacobian, and A_l, A_l_dot, J, J_dot.
+
+    One linearisation of the task terms at q gives J and A_l (its primal) and,
+    applied to q_dot = J^-1 x_dot_task, their time derivatives J_dot, A_l_dot
+    (:func:`jaxcam.centroidal.task_terms` in two halves); J^-1 is formed once
+    and serves both rates and the swing QP."""
+    tree, spec, q = model.tree, model.spec, res.q
+    (_, jacs), lin = jax.linearize(lambda qq: task_jacobians(tree, qq, spec.sole_sites, spec.base_body), q)
+    J_com, J_base, J_sites, A_G = jacs
+    J = _task_jacobian(model, J_com, J_base, J_sites)
+    J_inv = jnp.linalg.inv(J)
+    qd = J_inv @ tp.xd  # J square (18 + n_f rows): J# = J^-1
+    _, (J_com_d, J_base_d, J_sites_d, A_G_dot) = lin(kin.qpos_derivative(tree, q, qd))
+    J_dot = _task_jacobian(model, J_com_d, J_base_d, J_sites_d, rate=True)
+    qdd = J_inv @ (tp.xdd - J_dot @ qd)
+    A_l, A_l_dot = A_G[3:], A_G_dot[3:]
     return WaypointDynamics(
-        q=res.q, qd=qd, qdd=qdd, A_l=A_l, A_l_dot=A_l_dot, J=J, J_dot=J_dot,
+        q=q, qd=qd, qdd=qdd, A_l=A_l, A_l_dot=A_l_dot, J=J, J_dot=J_dot, J_inv=J_inv,
         cam=A_l @ qd, cam_rate=A_l @ qdd + A_l_dot @ qd, ik_residual=res.residual_norm, ik_converged=res.converged,
+        ik_iterations=res.iterations,
     )
 
 
-def _dynamics_scan(model, p, st, W, X, Xd, Xdd, t, q_init):
-    def step(q_prev, i):
-        tp = task_point(model, p, st, W, X[i], Xd[i], Xdd[i], t[i])
-        wd = compute_ik_with_cmm(model, tp, q_prev)
-        return wd.q, wd
+def predict_configuration(model: PlannerModel, q, qd, qdd, dt) -> jax.Array:
+    """q(t + dt) ~ q + q_dot dt + q_ddot dt^2 / 2 on the configuration manifold:
+    the IK's warm start at the next sample from the last one's rates (the
+    error is third order in dt: 2.1 LM iterations a sample on the paper's
+    timing case against 3.0 from the last configuration alone)."""
+    return kin.integrate_qpos(model.tree, q, qd + 0.5 * dt * qdd, dt)
 
-    return jax.lax.scan(step, q_init, jnp.arange(t.shape[0]))[1]
+
+def dynamics_along(model: PlannerModel, p: gait.GaitParams, st: gait.GaitStructure, W: jax.Array, X, Xd, Xdd,
+                   t: jax.Array, q_init: jax.Array, keep=lambda wd: wd):
+    """computeIKwithCMM along the samples t (time order; CoM X, Xd, Xdd there),
+    a scan: each IK warm-started from the previous sample's configuration
+    advanced by its rates (:func:`predict_configuration`), the first from
+    q_init at rest. Returns ``keep(wd)`` of every sample, stacked."""
+    def step(carry, i):
+        q_prev, qd_prev, qdd_prev, t_prev = carry
+        tp = task_point(model, p, st, W, X[i], Xd[i], Xdd[i], t[i])
+        wd = compute_ik_with_cmm(model, tp, predict_configuration(model, q_prev, qd_prev, qdd_prev, t[i] - t_prev))
+        return (wd.q, wd.qd, wd.qdd, t[i]), keep(wd)
+
+    zero = jnp.zeros(model.tree.nv, X.dtype)
+    return jax.lax.scan(step, (q_init, zero, zero, t[0]), jnp.arange(t.shape[0]))[1]
 
 
 def waypoint_dynamics(model: PlannerModel, p: gait.GaitParams, st: gait.GaitStructure, plan: dcm.DCMPlan,
                       W: jax.Array, q_init: jax.Array | None = None) -> WaypointDynamics:
     """Lines 12-14 of Algorithm 1: computeIKwithCMM at all n_w waypoints, each
-    IK warm-started from the previous waypoint's solution (a scan)."""
+    IK warm-started from the previous waypoint's solution and rates (a scan,
+    :func:`dynamics_along`)."""
     q_init = model.q_nominal if q_init is None else q_init
-    return _dynamics_scan(model, p, st, W, plan.X, plan.Xd, plan.Xdd, plan.t, q_init)
+    return dynamics_along(model, p, st, W, plan.X, plan.Xd, plan.Xdd, plan.t, q_init)
+
+
+def midpoint_order(st: gait.GaitStructure) -> tuple[np.ndarray, np.ndarray]:
+    """Static time order of [waypoints; single-support midpoints]: waypoint i
+    sorts as 2 i, the midpoint after it as 2 i + 1. Returns (order, where):
+    sorted = cat[order], cat = sorted[where]."""
+    idx = swing_phase_indices(st)
+    key = np.concatenate([2 * np.arange(st.n_waypoints), 2 * idx[:, :-1].reshape(-1) + 1])
+    order = np.argsort(key, kind="stable")
+    where = np.empty_like(order)
+    where[order] = np.arange(order.size)
+    return order, where
+
+
+def dynamics_samples(st: gait.GaitStructure, plan: dcm.DCMPlan):
+    """(X, Xd, Xdd, t) of the CoM at the waypoints and the single-support
+    midpoints, in time order (the samples of :func:`waypoint_and_midpoint_dynamics`)."""
+    idx = swing_phase_indices(st)
+    t_mid = 0.5 * (plan.t[idx[:, 1:]] + plan.t[idx[:, :-1]]).reshape(-1)
+    c = dcm.evaluate(plan, t_mid)
+    order, _ = midpoint_order(st)
+    cat = lambda a, b: jnp.concatenate([a, b])[order]  # noqa: E731
+    return cat(plan.X, c.x), cat(plan.Xd, c.xd), cat(plan.Xdd, c.xdd), cat(plan.t, t_mid)
 
 
 def waypoint_and_midpoint_dynamics(model: PlannerModel, p: gait.GaitParams, st: gait.GaitStructure,
@@ -217,16 +278,8 @@ def waypoint_and_midpoint_dynamics(model: PlannerModel, p: gait.GaitParams, st: 
     Returns (at the n_w waypoints, at the (n_steps, n_ss) midpoints)."""
     idx = swing_phase_indices(st)
     n_w = plan.t.shape[0]
-    t_mid = 0.5 * (plan.t[idx[:, 1:]] + plan.t[idx[:, :-1]]).reshape(-1)
-    c = dcm.evaluate(plan, t_mid)
-    # static time order: waypoint i sorts as 2 i, the midpoint after it as 2 i + 1
-    key = np.concatenate([2 * np.arange(n_w), 2 * idx[:, :-1].reshape(-1) + 1])
-    order = np.argsort(key, kind="stable")
-    where = np.empty_like(order)
-    where[order] = np.arange(order.size)
-    cat = lambda a, b: jnp.concatenate([a, b])[order]  # noqa: E731
-    out = _dynamics_scan(model, p, st, W, cat(plan.X, c.x), cat(plan.Xd, c.xd), cat(plan.Xdd, c.xdd),
-                         cat(plan.t, t_mid), model.q_nominal)
+    _, where = midpoint_order(st)
+    out = dynamics_along(model, p, st, W, *dynamics_samples(st, plan), model.q_nominal)
     at_w = jax.tree_util.tree_map(lambda a: a[where[:n_w]], out)
     at_mid = jax.tree_util.tree_map(lambda a: a[where[n_w:]].reshape(idx[:, 1:].shape + a.shape[1:]), out)
     return at_w, at_mid
@@ -322,29 +375,26 @@ def _swing_update(model, p, st, plan, dyn, mid, W, W_def, s: PlannerSettings, ca
     floor = jnp.minimum(fs.pos[:-2, 2], fs.pos[2:, 2])  # lower of the two footholds of each step
     take = lambda a: a[idx]  # noqa: E731
     data = swing_qp.PhaseData(
-        tau=plan.t[idx] - starts[:, None], J=take(dyn.J), J_dot=take(dyn.J_dot), A_l=take(dyn.A_l),
+        tau=plan.t[idx] - starts[:, None], J_inv=take(dyn.J_inv), J_dot=take(dyn.J_dot), A_l=take(dyn.A_l),
         A_l_dot=take(dyn.A_l_dot), qd=take(dyn.qd), qdd=take(dyn.qdd), cam=take(dyn.cam),
         cam_rate=take(dyn.cam_rate), cam_ref=cam_ref[idx], cam_rate_ref=cam_rate_ref[idx],
     )
-    # constraint samples: interior waypoints, then the midpoints (IK there too)
-    both = lambda a, b: jnp.concatenate([a[:, 1:-1], b], axis=1)  # noqa: E731
+    # the midpoints between the phase's waypoints (IK there too): more constraint samples
     tau_mid = 0.5 * (data.tau[:, 1:] + data.tau[:, :-1])
-    cons = data._replace(tau=both(data.tau, tau_mid), J=both(data.J, mid.J), J_dot=both(data.J_dot, mid.J_dot),
-                         A_l=both(data.A_l, mid.A_l), A_l_dot=both(data.A_l_dot, mid.A_l_dot),
-                         qd=both(data.qd, mid.qd), qdd=both(data.qdd, mid.qdd), cam=None, cam_rate=None,
-                         cam_ref=None, cam_rate_ref=None)
+    mids = data._replace(tau=tau_mid, J_inv=mid.J_inv, J_dot=mid.J_dot, A_l=mid.A_l, A_l_dot=mid.A_l_dot,
+                         qd=mid.qd, qdd=mid.qdd, cam=None, cam_rate=None, cam_ref=None, cam_rate_ref=None)
     qd_max = model.qd_max * s.qd_scale * s.limit_backoff
     qdd_max = model.qdd_max * s.qdd_scale * s.limit_backoff
 
     n_leg = model.leg_dofs.shape[0] // 2
 
-    def one(data_k, cons_k, W_k, Wd_k, floor_k, right, init):
+    def one(data_k, mid_k, W_k, Wd_k, floor_k, right, init):
         # (23) on the swing leg's joints (S_q): with CoM, base and stance foot
         # held as tasks, the stance leg's rates do not depend on the swing
         legs = jnp.where(right, jnp.arange(n_leg, 2 * n_leg), jnp.arange(n_leg))
         dofs = jnp.asarray(model.leg_dofs)[legs]
         r = swing_qp.solve_swing_qp(
-            data_k, cons_k, W_k, Wd_k, p.t_ss, floor_k, right, dofs, qd_max[legs], qdd_max[legs], s.weights, s.bounds, s.qp,
+            data_k, mid_k, W_k, Wd_k, p.t_ss, floor_k, right, dofs, qd_max[legs], qdd_max[legs], s.weights, s.bounds, s.qp,
             init,
         )
         # an unsolved QP leaves the swing as it was; its status is reported
@@ -352,7 +402,7 @@ def _swing_update(model, p, st, plan, dyn, mid, W, W_def, s: PlannerSettings, ca
         keep = lambda new, old: jnp.where(ok, new, old)  # noqa: E731
         return r._replace(W=keep(r.W, W_k), cam=keep(r.cam, data_k.cam), cam_rate=keep(r.cam_rate, data_k.cam_rate))
 
-    res = jax.vmap(one)(data, cons, W, W_def, floor, jnp.asarray(sides), warm)
+    res = jax.vmap(one)(data, mids, W, W_def, floor, jnp.asarray(sides), warm)
     cam_rate = dyn.cam_rate.at[idx.reshape(-1)].set(res.cam_rate.reshape(-1, 3))
     return res, cam_rate
 

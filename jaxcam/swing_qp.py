@@ -23,8 +23,13 @@ Constraints, at the phase's interior waypoints and at the midpoints between
 them (limits only at the waypoints let spikes through between them, the
 notes measured 1.75x): the Cartesian box (22) around the default swing with
 the sole above the ground, and |q_dot| <= q_dot_max, |q_ddot| <= q_ddot_max on
-both legs' joints. The endpoints of the swing are fixed (lift-off and
+the swing leg's joints. The endpoints of the swing are fixed (lift-off and
 touch-down poses at rest).
+
+The constraint rows go to the ADMM as a structured operator
+(:class:`jaxcam.solvers.operators.SplineJointOperator`: the spline rows at
+the samples and the per-sample 6 x 6 maps G M and H M), not as the dense
+(n_s (6 + 2 n_l), 54) matrix.
 """
 
 from __future__ import annotations
@@ -38,6 +43,7 @@ import numpy as np
 from jaxcam import swing
 from jaxcam.rotations import euler_rate_matrix
 from jaxcam.solvers import ADMM, QP, ADMMSettings, QPSolution
+from jaxcam.solvers.operators import SplineJointOperator
 
 
 class SwingWeights(NamedTuple):
@@ -67,8 +73,8 @@ class PhaseData(NamedTuple):
     """computeIKwithCMM outputs at the n_p eCMP waypoints of one swing phase."""
 
     tau: jax.Array  # (n_p,) time since lift-off
-    J: jax.Array  # (n_p, k, nv)
-    J_dot: jax.Array
+    J_inv: jax.Array  # (n_p, nv, k) inverse of the square task Jacobian J
+    J_dot: jax.Array  # (n_p, k, nv)
     A_l: jax.Array  # (n_p, 3, nv)
     A_l_dot: jax.Array
     qd: jax.Array  # (n_p, nv)
@@ -102,38 +108,42 @@ def _rows_affine(R, W, interior):
 
 def _sample_terms(data_i, W, knots, interior, sw_cols, legs):
     """Per-sample linear pieces (one waypoint)."""
-    tau, J, J_dot, A_l, A_l_dot, qd, qdd = data_i
-    Jinv = jnp.linalg.inv(J)
-    Abar = A_l @ Jinv
-    JJJ = Jinv @ J_dot @ Jinv
-    Abar_dot = A_l_dot @ Jinv - A_l @ JJJ
+    tau, Jinv, J_dot, A_l, A_l_dot, qd, qdd = data_i
+    # only the swing-foot columns of J^-1 and of J^-1 J_dot J^-1 enter
+    Jinv_sw = Jinv[:, sw_cols]
+    JJJ_sw = Jinv @ (J_dot @ Jinv_sw)
     P, V, A = swing.quintic_rows(tau, knots)
     X, Xd, Xdd = P @ W, V @ W, A @ W
     E, E_dot = jax.jvp(euler_rate_matrix, (X[3:],), (Xd[3:],))
     M = jnp.zeros((6, 6), W.dtype).at[:3, :3].set(jnp.eye(3)).at[3:, 3:].set(E)
     edr = jnp.concatenate([jnp.zeros(3, W.dtype), E_dot @ Xd[3:]])  # frozen E_dot rpy_dot
     return dict(
-        B=Abar[:, sw_cols], Bd=Abar_dot[:, sw_cols], G=Jinv[legs][:, sw_cols], H=-JJJ[legs][:, sw_cols],
+        B=A_l @ Jinv_sw, Bd=A_l_dot @ Jinv_sw - A_l @ JJJ_sw, G=Jinv_sw[legs], H=-JJJ_sw[legs],
         M=M, edr=edr, s=M @ Xd, sd=M @ Xdd + edr, qd=qd[legs], qdd=qdd[legs], X=X,
     )
 
 
-def build_swing_qp(data: PhaseData, cons: PhaseData, W: jax.Array, W_default: jax.Array, T_sw, floor_z, side,
+def build_swing_qp(data: PhaseData, mid: PhaseData, W: jax.Array, W_default: jax.Array, T_sw, floor_z, side,
                    legs: jax.Array, qd_max: jax.Array, qdd_max: jax.Array,
                    weights: SwingWeights, bounds: SwingBounds):
     """The QP of eq. (21) for one swing phase; returns (QP, helpers for the result).
 
-    ``data``: the phase's waypoints (the cost); ``cons``: the constraint
-    samples (interior waypoints and the midpoints between waypoints; only
-    tau, J, J_dot, A_l, A_l_dot, qd and qdd are read)."""
+    ``data``: the phase's n_p waypoints (the cost); ``mid``: the n_p - 1
+    midpoints between them (only tau, J_inv, J_dot, A_l, A_l_dot, qd and qdd
+    are read). The constraint samples are the interior waypoints, then the
+    midpoints."""
     n_sw = W.shape[0] // 3
     interior = swing.interior_mask(n_sw)
     knots = swing.knot_times(T_sw, n_sw)
     sw_cols = jnp.where(side, 12, 6) + jnp.arange(6)  # side: False left, True right (traced)
     Q1, Q2, Q3, Q4 = (jnp.asarray(q, W.dtype) for q in weights)
-    per = jax.vmap(lambda *a: _sample_terms(a, W, knots, interior, sw_cols, legs))(
-        data.tau, data.J, data.J_dot, data.A_l, data.A_l_dot, data.qd, data.qdd
-    )
+    n_p = data.tau.shape[0]
+    fields = ("tau", "J_inv", "J_dot", "A_l", "A_l_dot", "qd", "qdd")
+    both = [jnp.concatenate([getattr(data, f), getattr(mid, f)]) for f in fields]
+    # the linear pieces once per point: waypoints (cost and, interior, constraints), then midpoints
+    terms = jax.vmap(lambda *a: _sample_terms(a, W, knots, interior, sw_cols, legs))(*both)
+    per = {k: v[:n_p] for k, v in terms.items()}
+    samples = {k: jnp.concatenate([v[1:n_p - 1], v[n_p:]]) for k, v in terms.items()}
 
     def affine_at(tau):
         P, V, A = swing.quintic_rows(tau, knots)
@@ -164,49 +174,51 @@ def build_swing_qp(data: PhaseData, cons: PhaseData, W: jax.Array, W_default: ja
     # --- constraints at interior waypoints and midpoints ---------------------
     # (computeIKwithCMM run at the midpoints too: an average of the
     # neighbouring waypoints' terms misses the curvature, 5 % of q_ddot_max)
-    samples = jax.vmap(lambda *a: _sample_terms(a, W, knots, interior, sw_cols, legs))(
-        cons.tau, cons.J, cons.J_dot, cons.A_l, cons.A_l_dot, cons.qd, cons.qdd
-    )
-    tau_s = cons.tau
-    (CPs, cPs), (CVs, cVs), (CAs, cAs) = jax.vmap(affine_at)(tau_s)
+    tau_s = jnp.concatenate([data.tau[1:-1], mid.tau])
+    rows_s = jax.vmap(lambda t: swing.quintic_rows(t, knots))(tau_s)  # 3 x (n_s, 3 n_sw)
+    W_fix = W[~interior]
+    cPs, cVs, cAs = (R[:, ~interior] @ W_fix for R in rows_s)  # (n_s, 6) the fixed knots' share
     G, H, Ms = samples["G"], samples["H"], samples["M"]
     GM, HM = G @ Ms, H @ Ms
-    # velocity rows: q_dot(w) = G M (CV w + cV) + (q_dot_cur - G s_cur)
-    A_v = GM @ CVs
+    # velocity rows: q_dot(w) = G M (V w + cV) + (q_dot_cur - G s_cur)
     c_v = jnp.einsum("nij,nj->ni", GM, cVs) + samples["qd"] - jnp.einsum("nij,nj->ni", G, samples["s"])
-    # acceleration rows: q_ddot(w) = G (M (CA w + cA) + edr) + H M (CV w + cV) + const
-    A_a = GM @ CAs + HM @ CVs
+    # acceleration rows: q_ddot(w) = G (M (A w + cA) + edr) + H M (V w + cV) + const
     c_a = (jnp.einsum("nij,nj->ni", GM, cAs) + jnp.einsum("nij,nj->ni", G, samples["edr"])
            + jnp.einsum("nij,nj->ni", HM, cVs) + samples["qdd"]
            - jnp.einsum("nij,nj->ni", G, samples["sd"]) - jnp.einsum("nij,nj->ni", H, samples["s"]))
     # Cartesian box (22) around the default swing, sole above the floor
-    X_def = jax.vmap(lambda t: swing.quintic_rows(t, knots)[0] @ W_default)(tau_s)
+    X_def = rows_s[0] @ W_default
     lo = X_def - jnp.asarray(bounds.below, W.dtype)
     hi = X_def + jnp.asarray(bounds.above, W.dtype)
     lo = lo.at[:, 2].set(jnp.maximum(lo[:, 2], floor_z))
-    n_s, n_l = A_v.shape[0], A_v.shape[1]
-    A_rows = jnp.concatenate([CPs.reshape(-1, nvar), A_v.reshape(-1, nvar), A_a.reshape(-1, nvar)])
+    n_s, n_l = c_v.shape
+    # the rows [Cartesian; q_dot; q_ddot] as a structured operator (never the dense matrix)
+    A_op = SplineJointOperator(
+        Pr=rows_s[0][:, interior], Vr=rows_s[1][:, interior], Ar=rows_s[2][:, interior], G=GM, H=HM,
+        row=jnp.ones(n_s * (6 + 2 * n_l), W.dtype), col=jnp.ones(nvar, W.dtype),
+    )
     l_rows = jnp.concatenate([(lo - cPs).reshape(-1), (-qd_max[None] - c_v).reshape(-1),
                               (-qdd_max[None] - c_a).reshape(-1)])
     u_rows = jnp.concatenate([(hi - cPs).reshape(-1), (qd_max[None] - c_v).reshape(-1),
                               (qdd_max[None] - c_a).reshape(-1)])
-    qp = QP(Pm, qv, A_rows, l_rows, u_rows)
+    qp = QP(Pm, qv, A_op, l_rows, u_rows)
     helpers = dict(F_L=F_L, f_L=f_L + data.cam_ref, F_Ld=F_Ld, f_Ld=f_Ld + data.cam_rate_ref,
-                   A_v=A_v, c_v=c_v, A_a=A_a, c_a=c_a, interior=interior, n_s=n_s, n_l=n_l)
+                   c_v=c_v, c_a=c_a, interior=interior, n_s=n_s, n_l=n_l)
     return qp, helpers
 
 
-def solve_swing_qp(data: PhaseData, cons: PhaseData, W, W_default, T_sw, floor_z, side, legs, qd_max, qdd_max,
+def solve_swing_qp(data: PhaseData, mid: PhaseData, W, W_default, T_sw, floor_z, side, legs, qd_max, qdd_max,
                    weights: SwingWeights, bounds: SwingBounds, settings: ADMMSettings,
                    init: QPSolution | None = None, solver: ADMM = SWING_SOLVER) -> SwingQPResult:
     """Build and solve eq. (21) for one swing phase with our ADMM."""
-    qp, h = build_swing_qp(data, cons, W, W_default, T_sw, floor_z, side, legs, qd_max, qdd_max, weights, bounds)
+    qp, h = build_swing_qp(data, mid, W, W_default, T_sw, floor_z, side, legs, qd_max, qdd_max, weights, bounds)
     sol = solver.run(qp, settings, init)
     w = sol.x
     n_int = int(h["interior"].sum())
     W_new = W.at[np.flatnonzero(h["interior"])].set(w.reshape(n_int, 6))
     cam = h["F_L"] @ w + h["f_L"]
     cam_rate = h["F_Ld"] @ w + h["f_Ld"]
-    qd_pred = h["A_v"] @ w + h["c_v"]
-    qdd_pred = h["A_a"] @ w + h["c_a"]
+    _, qd_lin, qdd_lin = qp.A.split_rows(qp.A.mv(w))
+    qd_pred = qd_lin + h["c_v"]
+    qdd_pred = qdd_lin + h["c_a"]
     return SwingQPResult(W_new, cam, cam_rate, qd_pred, qdd_pred, sol)

@@ -20,7 +20,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from jaxcam import dcm, gait
-from jaxcam.planner import CAMPlan, PlannerModel, compute_ik_with_cmm, cop_on_contact_plane, task_point
+from jaxcam.planner import CAMPlan, PlannerModel, cop_on_contact_plane, dynamics_along
 from jaxcam.rotations import rz
 
 
@@ -67,12 +67,9 @@ def dense_motion_of(model: PlannerModel, p: gait.GaitParams, st: gait.GaitStruct
     """:func:`dense_motion` for any DCM plan and swing waypoints (one iteration's)."""
     c = dcm.evaluate(plan, times)
 
-    def step(q_prev, i):
-        tp = task_point(model, p, st, W, c.x[i], c.xd[i], c.xdd[i], times[i])
-        wd = compute_ik_with_cmm(model, tp, q_prev)
-        return wd.q, (wd.q, wd.qd, wd.qdd, wd.cam, wd.cam_rate, wd.ik_residual, wd.ik_converged)
-
-    _, (q, qd, qdd, cam, cam_rate, res, ok) = jax.lax.scan(step, q0, jnp.arange(times.shape[0]))
+    q, qd, qdd, cam, cam_rate, res, ok = dynamics_along(
+        model, p, st, W, c.x, c.xd, c.xdd, times, q0,
+        keep=lambda wd: (wd.q, wd.qd, wd.qdd, wd.cam, wd.cam_rate, wd.ik_residual, wd.ik_converged))
     support = jnp.asarray(gait.support_of_segments(st))[dcm.segment_index(plan.t, times)]
     cop_ref = _interp(times, plan.t, plan.P)
     z0 = cop_ref[:, 2]

@@ -84,6 +84,29 @@ def test_cam_rate_is_the_time_derivative_of_the_cam(plans):
         np.testing.assert_allclose(fd, cam.dyn.cam_rate[i], atol=1e-5 * (1 + float(jnp.max(jnp.abs(fd)))))
 
 
+def test_predicted_warm_start_changes_where_the_ik_starts_not_where_it_ends(plans):
+    """dynamics_along starts each IK from the previous sample advanced by its
+    q_dot and q_ddot; started from the previous configuration alone, the same
+    IK ends at the same solution, in more iterations."""
+    model, p, _, (cam, _) = plans
+    pl = cam.plan
+
+    @jax.jit
+    def from_last_configuration(W):
+        def step(q_prev, i):
+            tp = planner.task_point(model, p, ST, W, pl.X[i], pl.Xd[i], pl.Xdd[i], pl.t[i])
+            wd = planner.compute_ik_with_cmm(model, tp, q_prev)
+            return wd.q, (wd.q, wd.qd, wd.ik_iterations)
+        return jax.lax.scan(step, model.q_nominal, jnp.arange(pl.t.shape[0]))[1]
+
+    q, qd, its = from_last_configuration(cam.W)
+    dyn = cam.dyn
+    assert bool(dyn.ik_converged.all())
+    np.testing.assert_allclose(dyn.q, q, atol=1e-9)
+    np.testing.assert_allclose(dyn.qd, qd, atol=1e-7)
+    assert float(np.mean(dyn.ik_iterations)) < float(np.mean(its)) - 0.5
+
+
 def test_vmap_equals_loop_and_forward_derivative_matches_finite_differences(talos, plans):
     model, p, _, _ = plans
 

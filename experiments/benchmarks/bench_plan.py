@@ -7,7 +7,7 @@ step, 30 waypoints; the paper reports 6.87 ms per plan, 146 plans/s, on one
 i7-11700K core) and the 4-step flat walk, each at the given batch sizes.
 Compile time is apart, outputs are block_until_ready, the steady state is
 the best of 3, the gait is jittered across the batch, and the stages of one
-iteration (DCM, IK, CMM, QP) are timed alone. Same harness as `jaxcam bench`.
+iteration (DCM, dynamics = IK + CMM, QP) are timed alone. Same harness as `jaxcam bench`.
 """
 
 from __future__ import annotations
@@ -37,12 +37,14 @@ def main():
             r["gait"] = gait_file
             rows.append(r)
             print(json.dumps(r))
-    print("\n| gait | batch | plans/s | ms/plan | compile s | DCM | IK | CMM | QP (ms/plan/iteration) |")
-    print("|---|---|---|---|---|---|---|---|---|")
+    print("\n| gait | batch | plans/s | ms/plan | compile s | DCM | dynamics (IK + CMM) | IK | CMM | QP "
+          "(ms/plan/iteration) |")
+    print("|---|---|---|---|---|---|---|---|---|---|")
     for r in rows:
         s = r["stage_ms_per_plan_per_iteration"]
         print(f"| {Path(r['gait']).stem} | {r['batch']} | {r['plans_per_second']:.1f} | {r['ms_per_plan']:.2f} | "
-              f"{r['compile_seconds']:.1f} | {s['dcm']:.3f} | {s['ik']:.2f} | {s['cmm']:.2f} | {s.get('qp', 0):.2f} |")
+              f"{r['compile_seconds']:.1f} | {s['dcm']:.3f} | {s['dynamics']:.2f} | {s['ik']:.2f} | {s['cmm']:.2f} | "
+              f"{s.get('qp', 0):.2f} |")
     out = Path(args.out)
     out.parent.mkdir(parents=True, exist_ok=True)
     out.write_text(json.dumps(rows, indent=2))

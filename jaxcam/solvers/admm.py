@@ -40,6 +40,8 @@ import jax
 import jax.numpy as jnp
 from jax.scipy.linalg import cho_factor, cho_solve
 
+from jaxcam.solvers.operators import as_operator
+
 
 class Status(enum.IntEnum):
     """Per-problem outcome; stored as int32 in :class:`QPSolution`."""
@@ -53,8 +55,9 @@ class Status(enum.IntEnum):
 
 
 class QP(NamedTuple):
-    """A dense QP. ``P`` (n, n) symmetric PSD, ``q`` (n,), ``A`` (m, n),
-    ``l``, ``u`` (m,), entries of l / u may be -inf / +inf."""
+    """A QP. ``P`` (n, n) symmetric PSD, ``q`` (n,), ``A`` (m, n): a dense
+    array or a linear operator of :mod:`jaxcam.solvers.operators` (the solver
+    uses only its products), ``l``, ``u`` (m,), entries of l / u may be -inf / +inf."""
 
     P: jax.Array
     q: jax.Array
@@ -128,8 +131,10 @@ def ruiz_equilibrate(qp: QP, sweeps: int) -> tuple[QP, Scaling]:
 
     Each sweep divides columns and rows by the square root of their infinity
     norms, then scales the cost by c so that the mean column norm of P (or
-    |q|_inf) is one.
+    |q|_inf) is one. The sweeps update the scale vectors only; A is scaled
+    once at the end (``A.abs_max`` reads the norms of E A D without storing it).
     """
+    A = as_operator(qp.A)
     n, m = qp.q.shape[0], qp.l.shape[0]
 
     def _safe(v):
@@ -137,20 +142,19 @@ def ruiz_equilibrate(qp: QP, sweeps: int) -> tuple[QP, Scaling]:
         return jnp.clip(v, 1.0 / _BOUND_CLIP, _BOUND_CLIP)
 
     def sweep(_, carry):
-        P, q, A, D, E, c = carry
-        col = jnp.maximum(jnp.max(jnp.abs(P), axis=0), jnp.max(jnp.abs(A), axis=0, initial=0.0))
-        row = jnp.max(jnp.abs(A), axis=1, initial=0.0)
+        P, q, D, E, c = carry
+        row, col_a = A.abs_max(E, D)
+        col = jnp.maximum(jnp.max(jnp.abs(P), axis=0), col_a)
         d = 1.0 / jnp.sqrt(_safe(col))
         e = 1.0 / jnp.sqrt(_safe(row))
         P = d[:, None] * P * d[None, :]
-        A = e[:, None] * A * d[None, :]
         q = d * q
         gamma = 1.0 / _safe(jnp.maximum(jnp.mean(jnp.max(jnp.abs(P), axis=0)), jnp.max(jnp.abs(q))))
-        return P * gamma, q * gamma, A, D * d, E * e, c * gamma
+        return P * gamma, q * gamma, D * d, E * e, c * gamma
 
-    init = (qp.P, qp.q, qp.A, jnp.ones(n, qp.q.dtype), jnp.ones(m, qp.q.dtype), jnp.ones((), qp.q.dtype))
-    P, q, A, D, E, c = jax.lax.fori_loop(0, sweeps, sweep, init)
-    return QP(P, q, A, _scale_bound(E, qp.l), _scale_bound(E, qp.u)), Scaling(D, E, c)
+    init = (qp.P, qp.q, jnp.ones(n, qp.q.dtype), jnp.ones(m, qp.q.dtype), jnp.ones((), qp.q.dtype))
+    P, q, D, E, c = jax.lax.fori_loop(0, sweeps, sweep, init)
+    return QP(P, q, A.scale(E, D), _scale_bound(E, qp.l), _scale_bound(E, qp.u)), Scaling(D, E, c)
 
 
 def _scale_bound(E, b):
@@ -174,7 +178,8 @@ def _fold_row_rho(qp_s: QP, sc: Scaling, s: ADMMSettings) -> tuple[QP, Scaling]:
     free = jnp.isinf(ref.l) & jnp.isinf(ref.u)
     w2 = jnp.where(eq, s.rho_eq_scale, jnp.where(free, s.rho_min / s.rho, 1.0))
     w = jax.lax.stop_gradient(jnp.sqrt(w2))
-    qp_w = QP(qp_s.P, qp_s.q, w[:, None] * qp_s.A, _scale_bound(w, qp_s.l), _scale_bound(w, qp_s.u))
+    A = as_operator(qp_s.A).scale(w, jnp.ones_like(qp_s.q))
+    qp_w = QP(qp_s.P, qp_s.q, A, _scale_bound(w, qp_s.l), _scale_bound(w, qp_s.u))
     return qp_w, sc._replace(E=sc.E * w)
 
 
@@ -187,16 +192,16 @@ def _factor(qp: QP, rho, sigma) -> jax.Array:
     tolerances (the 1e-9 tests check it).
     """
     n = qp.q.shape[0]
-    K = qp.P + sigma * jnp.eye(n, dtype=qp.P.dtype) + rho * (qp.A.T @ qp.A)
+    K = qp.P + sigma * jnp.eye(n, dtype=qp.P.dtype) + rho * qp.A.gram(jnp.ones_like(qp.l))
     K_inv = cho_solve(cho_factor(K, lower=True), jnp.eye(n, dtype=K.dtype))
     return 0.5 * (K_inv + K_inv.T)
 
 
 def _admm_step(qp: QP, s: ADMMSettings, K_inv, rho, x, z, y):
     """One ADMM iteration in the reduced form of [OSQP Alg. 1, lines 3-6]."""
-    rhs = s.sigma * x - qp.q + (rho * z - y) @ qp.A  # v @ A: faster than A.T @ v on CPU
+    rhs = s.sigma * x - qp.q + qp.A.rmv(rho * z - y)
     x_t = K_inv @ rhs  # line 3 (x tilde; nu eliminated)
-    z_t = qp.A @ x_t  # line 4
+    z_t = qp.A.mv(x_t)  # line 4
     x_new = s.alpha * x_t + (1.0 - s.alpha) * x  # line 5
     z_relax = s.alpha * z_t + (1.0 - s.alpha) * z
     z_new = jnp.clip(z_relax + y / rho, qp.l, qp.u)  # line 6 (projection onto [l, u])
@@ -210,9 +215,9 @@ def _inf_norm(v):
 
 def _residuals(qp: QP, sc: Scaling, x, z, y):
     """Unscaled residuals and their tolerance scales [OSQP eqs. 24-26]."""
-    Ax = qp.A @ x
+    Ax = qp.A.mv(x)
     Px = qp.P @ x
-    Aty = qp.A.T @ y
+    Aty = qp.A.rmv(y)
     e_inv, d_inv, c_inv = 1.0 / sc.E, 1.0 / sc.D, 1.0 / sc.c
     prim = _inf_norm(e_inv * (Ax - z))
     dual = c_inv * _inf_norm(d_inv * (Px + qp.q + Aty))
@@ -232,7 +237,7 @@ def _primal_infeasible(qp: QP, sc: Scaling, dy, eps) -> jax.Array:
     dy_u = jnp.where(jnp.isinf(qp.l), jnp.maximum(dy_u, 0.0), dy_u)
     dy = dy_u * sc.c / sc.E
     norm = _inf_norm(dy_u)
-    at_dy = _inf_norm((qp.A.T @ dy) / sc.D / sc.c)  # A_u' dy_u
+    at_dy = _inf_norm(qp.A.rmv(dy) / sc.D / sc.c)  # A_u' dy_u
     upper = jnp.where(dy_u > 0, (qp.u / sc.E) * dy_u, 0.0)
     lower = jnp.where(dy_u < 0, (qp.l / sc.E) * dy_u, 0.0)
     support = jnp.sum(upper) + jnp.sum(lower)
@@ -245,7 +250,7 @@ def _dual_infeasible(qp: QP, sc: Scaling, dx, eps) -> jax.Array:
     norm = _inf_norm(dx_u)
     p_dx = _inf_norm((qp.P @ dx) / sc.D / sc.c)
     q_dx = jnp.dot(qp.q, dx) / sc.c
-    a_dx = (qp.A @ dx) / sc.E
+    a_dx = qp.A.mv(dx) / sc.E
     tol = eps * norm
     ok_rows = jnp.where(
         jnp.isinf(qp.u) & jnp.isinf(qp.l),
@@ -283,7 +288,7 @@ def _update_status(qp, sc, s, state_xzy, dx, dy, it):
 
 def _adapt_rho(qp: QP, s: ADMMSettings, state: ADMMState) -> tuple[jax.Array, jax.Array]:
     """rho <- rho sqrt(scaled primal / scaled dual residual) [OSQP eq. 33]."""
-    Ax, Px, Aty = qp.A @ state.x, qp.P @ state.x, qp.A.T @ state.y
+    Ax, Px, Aty = qp.A.mv(state.x), qp.P @ state.x, qp.A.rmv(state.y)
     prim = _inf_norm(Ax - state.z) / (jnp.maximum(_inf_norm(Ax), _inf_norm(state.z)) + 1e-30)
     dual = _inf_norm(Px + qp.q + Aty) / (
         jnp.maximum(jnp.maximum(_inf_norm(Px), _inf_norm(Aty)), _inf_norm(qp.q)) + 1e-30
@@ -398,6 +403,7 @@ class ADMM:
         """Solve one QP. ``init``: a previous :class:`QPSolution` to warm start from."""
         s = ADMMSettings() if settings is None else settings
         s = jax.tree_util.tree_map(jnp.asarray, s)
+        qp = qp._replace(A=as_operator(qp.A))
         if self.diff == "unroll":
             return self._solve_unrolled(qp, s, init)
         return _implicit_core(self, qp, s, init)
@@ -425,12 +431,13 @@ def kkt_residuals(qp: QP, x, y) -> dict[str, jax.Array]:
     dual sign (y >= 0 only where the upper bound is active, y <= 0 at the
     lower); complementarity y+ (u - Ax) = 0 and y- (Ax - l) = 0.
     """
-    Ax = qp.A @ x
+    A = as_operator(qp.A)
+    Ax = A.mv(x)
     y_pos, y_neg = jnp.maximum(y, 0.0), jnp.minimum(y, 0.0)
     comp_u = jnp.where(jnp.isinf(qp.u), y_pos, y_pos * (qp.u - Ax))
     comp_l = jnp.where(jnp.isinf(qp.l), y_neg, y_neg * (Ax - qp.l))
     return {
-        "stationarity": _inf_norm(qp.P @ x + qp.q + qp.A.T @ y),
+        "stationarity": _inf_norm(qp.P @ x + qp.q + A.rmv(y)),
         "primal": _inf_norm(jnp.maximum(Ax - qp.u, 0.0) + jnp.maximum(qp.l - Ax, 0.0)),
         "complementarity": jnp.maximum(_inf_norm(comp_u), _inf_norm(comp_l)),
     }
@@ -448,7 +455,8 @@ def active_set_optimality(x, y, qp: QP, active) -> tuple[jax.Array, jax.Array]:
     a = on.astype(x.dtype)
     b = jnp.where(active > 0, qp.u, qp.l)
     b = jnp.where(on, b, 0.0)
-    return qp.P @ x + qp.q + qp.A.T @ (a * y), a * (qp.A @ x - b)
+    A = as_operator(qp.A)
+    return qp.P @ x + qp.q + A.rmv(a * y), a * (A.mv(x) - b)
 
 
 def _kkt_transpose_solve(qp: QP, active, rx, ry, delta=1e-8, refine=8):
@@ -461,19 +469,20 @@ def _kkt_transpose_solve(qp: QP, active, rx, ry, delta=1e-8, refine=8):
     """
     active = active != 0
     a = active.astype(rx.dtype)
+    A = as_operator(qp.A)
     n = rx.shape[0]
-    scale = 1.0 + _inf_norm(qp.P) + _inf_norm(qp.A) ** 2
+    scale = 1.0 + _inf_norm(qp.P) + _inf_norm(A.abs_max(jnp.ones_like(ry), jnp.ones_like(rx))[0]) ** 2
     d = delta * scale
-    M = qp.P + d * jnp.eye(n, dtype=rx.dtype) + qp.A.T @ ((a / d)[:, None] * qp.A)
+    M = qp.P + d * jnp.eye(n, dtype=rx.dtype) + A.gram(a / d)
     L = cho_factor(M, lower=True)[0]
 
     def reg_solve(bx, by):
-        wx = cho_solve((L, True), bx + qp.A.T @ (a * by / d))
-        wy = jnp.where(active, (qp.A @ wx - by) / d, by)
+        wx = cho_solve((L, True), bx + A.rmv(a * by / d))
+        wy = jnp.where(active, (A.mv(wx) - by) / d, by)
         return wx, wy
 
     def exact_mul(wx, wy):
-        return qp.P @ wx + qp.A.T @ (a * wy), jnp.where(active, qp.A @ wx, wy)
+        return qp.P @ wx + A.rmv(a * wy), jnp.where(active, A.mv(wx), wy)
 
     ry = jnp.where(active, ry, 0.0)
     wx, wy = reg_solve(rx, ry)
@@ -501,14 +510,15 @@ def _implicit_bwd(solver, res, g):
     qp, sol = res
     active = sol.active
     # z = A x at the solution: its cotangent reaches x (and A, below)
-    gx = g.x + qp.A.T @ g.z
+    gx = g.x + qp.A.rmv(g.z)
     gy = g.y
     # w = K^{-1} [gx; gy];  qp_bar = -w' dF/dqp  (implicit function theorem)
     wx, wy = _kkt_transpose_solve(qp, active, gx, gy)
     _, vjp = jax.vjp(lambda p: active_set_optimality(sol.x, sol.y, p, active), qp)
     (qp_bar,) = vjp((-wx, -wy))
     # z = A x also depends on A directly
-    qp_bar = qp_bar._replace(A=qp_bar.A + jnp.outer(g.z, sol.x))
+    (A_bar,) = jax.vjp(lambda A: A.mv(sol.x), qp.A)[1](g.z)
+    qp_bar = qp_bar._replace(A=jax.tree_util.tree_map(jnp.add, qp_bar.A, A_bar))
     return qp_bar, None, None
 
 
