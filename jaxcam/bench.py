@@ -99,13 +99,9 @@ def bench_planner(robot, st: gait.GaitStructure, p: gait.GaitParams, batch: int 
 
     def stage_qp(pb, plan, dyn, W):
         L, Ld = gait.cam_waypoints(st)
-        n_w = st.n_waypoints
-        _, where = planner.midpoint_order(st)
-        idx = planner.swing_phase_indices(st)
 
         def one(q, pl, d, w):
-            at_w = jax.tree_util.tree_map(lambda a: a[where[:n_w]], d)
-            at_mid = jax.tree_util.tree_map(lambda a: a[where[n_w:]].reshape(idx[:, 1:].shape + a.shape[1:]), d)
+            at_w, at_mid = planner.split_samples(st, d)
             return planner._swing_update(model, q, st, pl, at_w, at_mid, w, w, s, L, Ld)[0].W
         return jax.vmap(one)(pb, plan, dyn, W)
 

@@ -276,10 +276,15 @@ def waypoint_and_midpoint_dynamics(model: PlannerModel, p: gait.GaitParams, st: 
     single-support intervals (the swing QP's extra constraint samples, CoM from
     the closed form), all in one time-ordered scan of warm-started IK solves.
     Returns (at the n_w waypoints, at the (n_steps, n_ss) midpoints)."""
+    return split_samples(st, dynamics_along(model, p, st, W, *dynamics_samples(st, plan), model.q_nominal))
+
+
+def split_samples(st: gait.GaitStructure, out):
+    """Per-sample values in the time order of :func:`dynamics_samples` ->
+    (at the n_w waypoints, at the (n_steps, n_ss) midpoints)."""
     idx = swing_phase_indices(st)
-    n_w = plan.t.shape[0]
+    n_w = st.n_waypoints
     _, where = midpoint_order(st)
-    out = dynamics_along(model, p, st, W, *dynamics_samples(st, plan), model.q_nominal)
     at_w = jax.tree_util.tree_map(lambda a: a[where[:n_w]], out)
     at_mid = jax.tree_util.tree_map(lambda a: a[where[n_w:]].reshape(idx[:, 1:].shape + a.shape[1:]), out)
     return at_w, at_mid
