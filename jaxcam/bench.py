@@ -4,7 +4,10 @@ Used by ``jaxcam bench`` and ``experiments/benchmarks/bench_plan.py``. Compile
 time is measured apart (AOT ``lower().compile()``); outputs are
 ``block_until_ready``; the steady state is the best of ``repeats`` calls.
 The gait varies across the batch (step length +-5 %, t_ss +-3 %), so no
-plan is shared. The stage breakdown times each stage of one Algorithm-1
+plan is shared. With ``workers`` > 1 the batch is split over that many
+worker processes, one pinned to each core (:mod:`jaxcam.workers`: XLA:CPU
+keeps this work on one thread), after the single-process run of the whole
+batch, the baseline of the same run. The stage breakdown times each stage of one Algorithm-1
 iteration on the same batch, jitted alone, at the samples of one iteration
 (the waypoints, and with the swing QP the single-support midpoints too):
 DCM (eqs. 9-12); "dynamics", computeIKwithCMM along them (the loop's scan,
@@ -25,6 +28,7 @@ import numpy as np
 
 from jaxcam import dcm, gait, planner
 from jaxcam.solvers import ik
+from jaxcam.workers import resolve_workers, worker_pool
 
 
 def jittered_batch(p: gait.GaitParams, st: gait.GaitStructure, batch: int, seed: int = 0) -> gait.GaitParams:
@@ -48,17 +52,69 @@ def _time(fn, args, repeats):
     return compile_s, best
 
 
-def bench_planner(robot, st: gait.GaitStructure, p: gait.GaitParams, batch: int = 1, method: str = "cam",
-                  max_iter: int = 2, repeats: int = 3) -> dict:
+def _plans_fn(robot, st: gait.GaitStructure, method: str, max_iter: int):
+    """The benchmarked function: Algorithm 1 with exactly max_iter iterations, vmapped."""
     model = planner.planner_model(robot)
-    pb = jittered_batch(p, st, batch)
     s = planner.PlannerSettings(tol=0.0)  # run exactly max_iter iterations
 
     def plans(pb):
         res = jax.vmap(lambda q: planner.plan_cam(model, q, st, method=method, settings=s, max_iter=max_iter))(pb)
         return res.delta_e_xy, res.W, res.qp_status
+    return plans
+
+
+def _worker_times(robot, st, pb, method, max_iter, repeats, barrier):
+    """In a worker process: compile its share of the batch, then ``repeats``
+    timed calls, each started at the barrier with the other workers."""
+    compiled = jax.jit(_plans_fn(robot, st, method, max_iter))
+    t0 = time.perf_counter()
+    compiled = compiled.lower(pb).compile()
+    compile_s = time.perf_counter() - t0
+    jax.block_until_ready(compiled(pb))
+    times = []
+    for _ in range(repeats):
+        barrier.wait()
+        t0 = time.perf_counter()
+        jax.block_until_ready(compiled(pb))
+        times.append(time.perf_counter() - t0)
+    return compile_s, times, resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+
+
+def _time_workers(robot, st, pb, batch, method, max_iter, repeats, workers):
+    """Steady-state seconds of the whole batch split over ``workers`` processes
+    (one per core, :mod:`jaxcam.workers`): per repeat the slowest worker's
+    time (all start together), best of the repeats; and the longest compile."""
+    import multiprocessing as mp
+
+    bounds = np.linspace(0, batch, workers + 1).round().astype(int)
+    parts = [jax.tree_util.tree_map(lambda a, i=i: np.asarray(a[bounds[i]:bounds[i + 1]]), pb) for i in range(workers)]
+    with mp.get_context("spawn").Manager() as manager, worker_pool(workers) as pool:
+        barrier = manager.Barrier(workers)
+        futures = [pool.submit(_worker_times, robot, st, part, method, max_iter, repeats, barrier) for part in parts]
+        results = [f.result() for f in futures]
+    per_repeat = np.max(np.array([r[1] for r in results]), axis=0)
+    return max(r[0] for r in results), float(per_repeat.min()), max(r[2] for r in results)
+
+
+def bench_planner(robot, st: gait.GaitStructure, p: gait.GaitParams, batch: int = 1, method: str = "cam",
+                  max_iter: int = 2, repeats: int = 3, workers: int = 1) -> dict:
+    """Throughput of Algorithm 1 on a jittered batch (module docstring).
+
+    ``plans_per_second`` is that of ``workers`` processes, one per core, the
+    batch split between them (``workers`` 0: one per available core);
+    ``plans_per_second_one_process``, the named baseline, that of this
+    process alone on the whole batch, measured first in the same run."""
+    workers = min(resolve_workers(workers), batch)
+    model = planner.planner_model(robot)
+    pb = jittered_batch(p, st, batch)
+    s = planner.PlannerSettings(tol=0.0)  # run exactly max_iter iterations
+    plans = _plans_fn(robot, st, method, max_iter)
 
     compile_s, total = _time(plans, (pb,), repeats)
+    one_process = batch / total
+    workers_compile_s = worker_rss = None
+    if workers > 1:
+        workers_compile_s, total, worker_rss = _time_workers(robot, st, pb, batch, method, max_iter, repeats, workers)
 
     # --- stage breakdown (one iteration's work, same batch) ---
     # the samples of one iteration: waypoints (+ single-support midpoints with the swing QP), time order
@@ -89,7 +145,7 @@ def bench_planner(robot, st: gait.GaitStructure, p: gait.GaitParams, batch: int 
         return jax.tree_util.tree_map(lambda a: a.reshape((a.shape[0] * a.shape[1],) + a.shape[2:]), tree)
 
     def stage_ik(tps, q_warm):
-        solve = lambda tp, q0: ik.whole_body_ik(model.tree, model.spec, q0, tp.targets)  # noqa: E731
+        solve = lambda tp, q0: ik.whole_body_ik(model.tree, model.spec, q0, tp.targets, blocks=model.blocks)  # noqa: E731
         return jax.vmap(solve)(flat(tps), flat(q_warm))
 
     res0 = jax.jit(stage_ik)(tps, q_warm)
@@ -115,9 +171,12 @@ def bench_planner(robot, st: gait.GaitStructure, p: gait.GaitParams, batch: int 
         stages["qp"] = _time(stage_qp, (pb, plan0, dyn0, W0), repeats)
     return {
         "robot": robot.name, "batch": batch, "method": method, "iterations": max_iter,
-        "waypoints": st.n_waypoints, "plans_per_second": batch / total, "ms_per_plan": 1e3 * total / batch,
-        "compile_seconds": compile_s,
+        "waypoints": st.n_waypoints, "workers": workers, "plans_per_second": batch / total,
+        "ms_per_plan": 1e3 * total / batch, "plans_per_second_one_process": one_process,
+        "worker_speedup": batch / total / one_process, "compile_seconds": compile_s,
+        "worker_compile_seconds": workers_compile_s,
         "stage_ms_per_plan_per_iteration": {k: 1e3 * v[1] / batch for k, v in stages.items()},
         "peak_rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024,
+        "worker_peak_rss_mb": worker_rss,  # the largest worker's
         "anchor": "paper: 6.87 ms per plan (146 plans/s) on one i7-11700K core",
     }

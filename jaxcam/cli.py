@@ -149,13 +149,18 @@ def _cmd_bench(args) -> int:
     if loaded is None:
         return 2
     robot, st, params = loaded
-    r = bench_planner(robot, st, params, batch=args.batch, method=args.method, max_iter=args.max_iter)
+    if args.workers < 0:
+        print(f"error: --workers {args.workers}: allowed 0 (one per core) or a count >= 1", file=sys.stderr)
+        return 2
+    r = bench_planner(robot, st, params, batch=args.batch, method=args.method, max_iter=args.max_iter,
+                      workers=args.workers)
     if args.json:
         print(json.dumps(r))
         return 0
     stages = ", ".join(f"{k} {v:.2f}" for k, v in r["stage_ms_per_plan_per_iteration"].items())
     print(f"{r['robot']} {r['method']}, batch {r['batch']}, {r['waypoints']} waypoints, {r['iterations']} iterations: "
-          f"{r['plans_per_second']:.1f} plans/s ({r['ms_per_plan']:.2f} ms/plan), compile {r['compile_seconds']:.1f} s; "
+          f"{r['plans_per_second']:.1f} plans/s ({r['ms_per_plan']:.2f} ms/plan) on {r['workers']} worker process(es), "
+          f"{r['plans_per_second_one_process']:.1f} in one process; compile {r['compile_seconds']:.1f} s; "
           f"stages ms/plan/iteration: {stages}; peak RSS {r['peak_rss_mb']:.0f} MB ({r['anchor']})")
     return 0
 
@@ -171,8 +176,11 @@ def _cmd_sweep(args) -> int:
         print(f"error: {e}", file=sys.stderr)
         return 2
     out = args.out or f"results/sweep_{Path(args.sweep).stem}"
+    if args.workers < 0:
+        print(f"error: --workers {args.workers}: allowed 0 (one per core) or a count >= 1", file=sys.stderr)
+        return 2
     try:
-        s = run_sweep(cfg, out, resume=args.resume, progress=not args.no_progress)
+        s = run_sweep(cfg, out, resume=args.resume, progress=not args.no_progress, workers=args.workers)
     except (SweepConfigError, RobotConfigError) as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
@@ -186,7 +194,8 @@ def _cmd_sweep(args) -> int:
     rate = s.get("gaits_per_second")
     print(f"{s['n_rows']} rows ({s['n_gaits']} gaits x {len(cfg.methods)} methods"
           f"{'' if s['complete'] else ', incomplete'}); max feasible speed: {best}"
-          + (f"; {rate:.2f} gaits/s steady, compile {s['compile_seconds']:.0f} s" if rate else "")
+          + (f"; {rate:.2f} gaits/s steady on {s['workers']} worker process(es), compile {s['compile_seconds']:.0f} s"
+             if rate else "")
           + f"; wrote {Path(out) / 'table.csv'}, {paths[0]}")
     return 0
 
@@ -291,6 +300,8 @@ def build_parser() -> argparse.ArgumentParser:
     b = sub.add_parser("bench", help="plans/s of Algorithm 1 (compile apart, stage breakdown)")
     _planner_arguments(b, "configs/gaits/paper_timing_case.yaml", 2, "Algorithm 1 iterations (run exactly)")
     b.add_argument("--batch", type=int, default=1)
+    b.add_argument("--workers", type=int, default=0,
+                   help="worker processes, one pinned per core, the batch split between them (0: one per core)")
     b.add_argument("--json", action="store_true")
     b.set_defaults(func=_cmd_bench)
     sw = sub.add_parser("sweep", help="speed-feasibility sweep of a gait grid, baseline and CAM-aware")
@@ -298,6 +309,9 @@ def build_parser() -> argparse.ArgumentParser:
     sw.add_argument("--out", help="output folder (default results/sweep_<name>)")
     sw.add_argument("--resume", action="store_true", help="skip the chunks already written in --out")
     sw.add_argument("--no-progress", action="store_true", help="no progress bar")
+    sw.add_argument("--workers", type=int, default=0,
+                    help="worker processes, one pinned per core, each computing whole chunks (0: one per core when "
+                         "each gets 4 chunks or more, else this process alone)")
     sw.add_argument("--json", action="store_true", help="print summary.json's content")
     sw.set_defaults(func=_cmd_sweep)
     pt = sub.add_parser("plot", help="redraw the maps of a sweep folder")

@@ -26,6 +26,7 @@ from jaxcam.rotations import euler_angular, euler_rotation, rz as _rz
 from jaxcam.centroidal import task_jacobians
 from jaxcam import swing_qp
 from jaxcam.solvers import ADMMSettings, QPSolution, Status, ik
+from jaxcam.solvers.block_inverse import BlockPattern, block_inverse
 from jaxcam.solvers.fixed_point import FixedPointIteration
 from jaxcam.reduced import reduced_model
 
@@ -50,6 +51,7 @@ class PlannerModel(NamedTuple):
     dof_full_idx: np.ndarray  # (nv_r,)
     q_full_nominal: jax.Array  # (nq,) the full model's nominal posture
     nv_full: int
+    blocks: BlockPattern | None = None  # static: the block structure of J (its inverse by a Schur complement)
 
     def full_qpos(self, q):
         """(..., nq_r) -> (..., nq), q_f at nominal."""
@@ -79,6 +81,7 @@ def planner_model(robot) -> PlannerModel:
         base_rot0=fr.xmat[spec.base_body], mass=jnp.asarray(r.mass), leg_dofs=legs,
         qd_max=jnp.asarray(r.qvel_max[legs]), qdd_max=jnp.asarray(r.qacc_max[legs]),
         qpos_full_idx=red.qpos_idx, dof_full_idx=red.dof_idx, q_full_nominal=jnp.asarray(robot.q_nominal), nv_full=robot.nv,
+        blocks=ik.task_block_pattern(r.kin, spec, r.leg_dof_idx),
     )
 
 
@@ -185,7 +188,7 @@ def _task_jacobian(model: PlannerModel, J_com, J_base, J_sites, rate: bool = Fal
 def compute_ik_with_cmm(model: PlannerModel, tp: TaskPoint, q0: jax.Array,
                         ik_settings: ik.IKSettings | None = None) -> WaypointDynamics:
     """Eq. (17): IK to q (warm start q0), then :func:`rates_and_cmm` at q."""
-    res = ik.whole_body_ik(model.tree, model.spec, q0, tp.targets, ik_settings)
+    res = ik.whole_body_ik(model.tree, model.spec, q0, tp.targets, ik_settings, model.blocks)
     return rates_and_cmm(model, tp, res)
 
 
@@ -201,7 +204,7 @@ def rates_and_cmm(model: PlannerModel, tp: TaskPoint, res: ik.IKResult) -> Waypo
     (_, jacs), lin = jax.linearize(lambda qq: task_jacobians(tree, qq, spec.sole_sites, spec.base_body), q)
     J_com, J_base, J_sites, A_G = jacs
     J = _task_jacobian(model, J_com, J_base, J_sites)
-    J_inv = jnp.linalg.inv(J)
+    J_inv = block_inverse(model.blocks, J)
     qd = J_inv @ tp.xd  # J square (18 + n_f rows): J# = J^-1
     _, (J_com_d, J_base_d, J_sites_d, A_G_dot) = lin(kin.qpos_derivative(tree, q, qd))
     J_dot = _task_jacobian(model, J_com_d, J_base_d, J_sites_d, rate=True)

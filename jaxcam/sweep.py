@@ -48,6 +48,7 @@ import yaml
 from jaxcam import gait, planner, validate
 from jaxcam.pipeline import sole_half_sizes
 from jaxcam.solvers import Status
+from jaxcam.workers import resolve_workers, worker_pool
 
 REASONS = ("feasible", "ik_unreachable", "numerical_error", "joint_velocity_limit", "joint_acceleration_limit",
            "cop_outside_sole", "qp_infeasible", "not_converged")
@@ -335,12 +336,84 @@ def _rows_text(cols: list[str], rows: list[dict]) -> str:
     return buf.getvalue()
 
 
+def _inputs(cfg: SweepConfig):
+    """(gait structure, base parameters, traced settings, traced margin) of a sweep."""
+    st, _, gcfg = gait.load_gait(cfg.gait)
+    base = dict(gcfg.get("params", {}) or {})
+    settings = planner.PlannerSettings(tol=cfg.tol, qd_scale=cfg.qd_scale, qdd_scale=cfg.qdd_scale)
+    settings = jax.tree_util.tree_map(jnp.asarray, settings)
+    return st, base, settings, jnp.asarray(cfg.cop_margin)
+
+
+def _chunk_indices(cfg: SweepConfig, c: int) -> list[int]:
+    return list(range(c * cfg.chunk, min(len(cfg.rows), (c + 1) * cfg.chunk)))
+
+
+def _compiled(cfg: SweepConfig):
+    """({method: executable} for the sweep's chunk shape, compile seconds spent now)."""
+    st, base, settings, margin = _inputs(cfg)
+    pb0 = gait_batch(st, base, [cfg.rows[0]] * cfg.chunk)
+    compiled, compile_s = {}, 0.0
+    for m in cfg.methods:
+        compiled[m], dt = _executable(*chunk_fn(cfg.robot, cfg.gait, m, cfg), (pb0, settings, margin))
+        compile_s += dt
+    return compiled, compile_s
+
+
+def compute_chunk(cfg: SweepConfig, c: int, parts: str | os.PathLike) -> tuple[int, int, float, float]:
+    """Plan and validate chunk ``c`` for every method and write ``parts/part_c.csv``
+    (atomically). Runs in this process or in a worker (:mod:`jaxcam.workers`);
+    the executables are compiled on first use in a process and kept.
+    Returns (c, gaits in it, compute seconds, compile seconds spent)."""
+    st, base, settings, margin = _inputs(cfg)
+    compiled, compile_s = _compiled(cfg)
+    idx = _chunk_indices(cfg, c)
+    rows_c = [cfg.rows[i] for i in idx]
+    padded = rows_c + [rows_c[-1]] * (cfg.chunk - len(rows_c))  # fixed shape: one compile
+    pb = gait_batch(st, base, padded)
+    pcols = param_columns(cfg)
+    out_rows = []
+    t_chunk = time.perf_counter()
+    for method in cfg.methods:
+        t0 = time.perf_counter()
+        res = jax.device_get(jax.block_until_ready(compiled[method](pb, settings, margin)))
+        dt = time.perf_counter() - t0
+        for j, i in enumerate(idx):
+            full = base | cfg.rows[i]
+            T = float(full["t_ss"]) + float(full["t_ds"])
+            L = float(np.mean(np.asarray(full["step_length"], float)))
+            r = {"gait_index": i, "method": method, "step_duration": T, "speed": L / T,
+                 "seconds_per_gait": dt / len(idx)}
+            for k in pcols:
+                r[k] = float(np.mean(np.asarray(full[k], float)))
+            for k, v in res.items():
+                r[k] = v[j].item()
+            r["reason"] = REASONS[int(res["reason"][j])]
+            r["feasible"] = int(res["reason"][j]) == 0
+            out_rows.append(r)
+    compute_s = time.perf_counter() - t_chunk
+    out_rows.sort(key=lambda r: (r["gait_index"], cfg.methods.index(r["method"])))
+    _write_atomic(Path(parts) / f"part_{c:05d}.csv", _rows_text(table_columns(cfg), out_rows))
+    return c, len(idx), compute_s, compile_s
+
+
+CHUNKS_PER_WORKER = 4
+"""``workers`` 0 starts worker processes only when each gets this many chunks."""
+
+
 def run_sweep(cfg: SweepConfig, out: str | os.PathLike, resume: bool = False, progress: bool = True,
-              max_chunks: int | None = None) -> dict:
+              max_chunks: int | None = None, workers: int = 1) -> dict:
     """Run (or resume) the sweep into ``out``; returns the summary (also summary.json).
 
     ``max_chunks`` computes at most that many new chunks (an interruption on
     purpose, for tests); the table and summary then cover what exists.
+    ``workers`` > 1 hands the chunks to that many worker processes, one
+    pinned to each core (:mod:`jaxcam.workers`); each writes the parts it
+    finishes, so the table is the same and an interruption keeps every
+    finished chunk. ``workers`` 0: one per core when each gets at least
+    :data:`CHUNKS_PER_WORKER` chunks, else this process alone (every worker
+    compiles for itself, ~1 min for two methods on Talos, about what it
+    computes in 4 chunks of 16 gaits).
     """
     out = Path(out)
     parts = out / "parts"
@@ -359,72 +432,56 @@ def run_sweep(cfg: SweepConfig, out: str | os.PathLike, resume: bool = False, pr
     parts.mkdir(parents=True, exist_ok=True)
     _write_atomic(manifest_path, json.dumps({"digest": digest, "config": cfg.resolved()}, indent=2, default=str))
 
-    st, _, gcfg = gait.load_gait(cfg.gait)
-    base = dict(gcfg.get("params", {}) or {})
-    settings = planner.PlannerSettings(tol=cfg.tol, qd_scale=cfg.qd_scale, qdd_scale=cfg.qdd_scale)
-    settings = jax.tree_util.tree_map(jnp.asarray, settings)
-    margin = jnp.asarray(cfg.cop_margin)
-    fns = {m: chunk_fn(cfg.robot, cfg.gait, m, cfg) for m in cfg.methods}
-    cols = table_columns(cfg)
-    pcols = param_columns(cfg)
-
     n = len(cfg.rows)
     n_chunks = -(-n // cfg.chunk)
-    size = lambda c: min(n, (c + 1) * cfg.chunk) - c * cfg.chunk  # noqa: E731
     todo = [c for c in range(n_chunks) if not (resume and (parts / f"part_{c:05d}.csv").is_file())]
     if max_chunks is not None:
         todo = todo[:max_chunks]
+    if workers == 0:
+        workers = max(1, min(resolve_workers(0), len(todo) // CHUNKS_PER_WORKER))
+    workers = min(resolve_workers(workers), max(len(todo), 1))
     t_start = time.perf_counter()
-    compiled, compile_s = {}, 0.0
-    if todo:  # compile apart from the steady state (one compile per method: every chunk has one shape)
-        pb0 = gait_batch(st, base, [cfg.rows[0]] * cfg.chunk)
-        for m in cfg.methods:
-            compiled[m], dt = _executable(*fns[m], (pb0, settings, margin))
-            compile_s += dt
     bar = None
     if progress:
         from tqdm import tqdm
 
-        finished = sum(size(c) for c in range(n_chunks) if c not in todo)
+        finished = sum(len(_chunk_indices(cfg, c)) for c in range(n_chunks) if c not in todo)
         bar = tqdm(total=n, initial=finished, unit="gait", dynamic_ncols=True,
-                   desc=f"{Path(cfg.path).stem}: {' + '.join(cfg.methods)}")
-    compute_s, computed = 0.0, 0
-    for c in todo:
-        idx = list(range(c * cfg.chunk, c * cfg.chunk + size(c)))
-        rows_c = [cfg.rows[i] for i in idx]
-        padded = rows_c + [rows_c[-1]] * (cfg.chunk - len(rows_c))  # fixed shape: one compile
-        pb = gait_batch(st, base, padded)
-        out_rows = []
-        t_chunk = time.perf_counter()
-        for method in cfg.methods:
-            t0 = time.perf_counter()
-            res = jax.device_get(jax.block_until_ready(compiled[method](pb, settings, margin)))
-            dt = time.perf_counter() - t0
-            for j, i in enumerate(idx):
-                full = base | cfg.rows[i]
-                T = float(full["t_ss"]) + float(full["t_ds"])
-                L = float(np.mean(np.asarray(full["step_length"], float)))
-                r = {"gait_index": i, "method": method, "step_duration": T, "speed": L / T,
-                     "seconds_per_gait": dt / len(idx)}
-                for k in pcols:
-                    r[k] = float(np.mean(np.asarray(full[k], float)))
-                for k, v in res.items():
-                    r[k] = v[j].item()
-                r["reason"] = REASONS[int(res["reason"][j])]
-                r["feasible"] = int(res["reason"][j]) == 0
-                out_rows.append(r)
-        compute_s += time.perf_counter() - t_chunk
-        computed += len(idx)
-        out_rows.sort(key=lambda r: (r["gait_index"], cfg.methods.index(r["method"])))
-        _write_atomic(parts / f"part_{c:05d}.csv", _rows_text(cols, out_rows))
-        if bar is not None:
-            bar.update(len(idx))
+                   desc=f"{Path(cfg.path).stem}: {' + '.join(cfg.methods)}"
+                        + (f" ({workers} workers)" if workers > 1 else ""))
+    computed, compile_s, compute_s = 0, 0.0, 0.0
+    if workers == 1:
+        if todo:  # compile apart from the steady state (one compile per method: every chunk has one shape)
+            compile_s = _compiled(cfg)[1]
+        for c in todo:
+            _, k, dt, _ = compute_chunk(cfg, c, parts)
+            compute_s += dt
+            computed += k
+            if bar is not None:
+                bar.update(k)
+    else:
+        import concurrent.futures as cf
+
+        with worker_pool(workers) as pool:
+            futures = [pool.submit(compute_chunk, cfg, c, str(parts)) for c in todo]
+            try:
+                for f in cf.as_completed(futures):
+                    _, k, _, dt_compile = f.result()
+                    compile_s = max(compile_s, dt_compile)  # the workers compile side by side
+                    computed += k
+                    if bar is not None:
+                        bar.update(k)
+            except BaseException:
+                pool.shutdown(wait=True, cancel_futures=True)  # running chunks finish and are written
+                raise
+        compute_s = time.perf_counter() - t_start - compile_s
     if bar is not None:
         bar.close()
     timing = {
         "gaits_per_second": computed / compute_s if compute_s > 0 else None,  # all methods of a gait, steady state
         "plans_per_second": computed * len(cfg.methods) / compute_s if compute_s > 0 else None,
         "compile_seconds": compile_s, "wall_seconds": time.perf_counter() - t_start, "gaits_computed": computed,
+        "workers": workers,
         "anchor": "paper: 6.87 ms per plan (146 plans/s) on one i7-11700K core",
     }
     return collect(out, cfg, timing)

@@ -193,7 +193,7 @@ def build_swing_qp(data: PhaseData, mid: PhaseData, W: jax.Array, W_default: jax
     lo = lo.at[:, 2].set(jnp.maximum(lo[:, 2], floor_z))
     n_s, n_l = c_v.shape
     # the rows [Cartesian; q_dot; q_ddot] as a structured operator (never the dense matrix)
-    A_op = SplineJointOperator(
+    A_op = SplineJointOperator.from_rows(
         Pr=rows_s[0][:, interior], Vr=rows_s[1][:, interior], Ar=rows_s[2][:, interior], G=GM, H=HM,
         row=jnp.ones(n_s * (6 + 2 * n_l), W.dtype), col=jnp.ones(nvar, W.dtype),
     )

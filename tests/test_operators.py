@@ -20,7 +20,7 @@ def _operator(seed, scaled=True):
     m, n = S * (6 + 2 * N_L), 6 * N_K
     row = jnp.asarray(rng.uniform(0.2, 3.0, m)) if scaled else jnp.ones(m)
     col = jnp.asarray(rng.uniform(0.2, 3.0, n)) if scaled else jnp.ones(n)
-    return SplineJointOperator(r(S, N_K), r(S, N_K), r(S, N_K), r(S, N_L, 6), r(S, N_L, 6), row, col)
+    return SplineJointOperator.from_rows(r(S, N_K), r(S, N_K), r(S, N_K), r(S, N_L, 6), r(S, N_L, 6), row, col)
 
 
 def _dense_oracle(op):

@@ -36,6 +36,19 @@ def test_resumed_sweep_gives_the_same_table(straight):
         run_sweep(other, out, resume=True, progress=False)
 
 
+def test_worker_processes_write_the_same_table(straight):
+    """Two spawned workers, one per core, each computing whole chunks: the same results, bit for bit
+    (the CAM-aware method alone, so that each worker compiles one evaluator)."""
+    tmp, cfg, _, rows = straight
+    cam = load_sweep(_write(tmp, "cam_only", methods=["cam"]))
+    out = tmp / "workers"
+    summary = run_sweep(cam, out, progress=False, workers=2)
+    assert summary["workers"] == 2 and summary["complete"]
+    assert _results(read_table(out / "table.csv")) == _results([r for r in rows if r["method"] == "cam"])
+    with pytest.raises(ValueError, match="workers = -1"):
+        run_sweep(cam, tmp / "bad", progress=False, workers=-1)
+
+
 def test_reason_codes_and_no_nan_leak(straight):
     tmp, cfg, summary, rows = straight
     by = {(r["gait_index"], r["method"]): r for r in rows}

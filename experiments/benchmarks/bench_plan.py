@@ -1,13 +1,15 @@
 """Benchmark: plans/s of Algorithm 1 (CAM-aware, two iterations) on Talos.
 
-    python experiments/benchmarks/bench_plan.py [--batches 1 1024] [--out results/bench_plan.json]
+    python experiments/benchmarks/bench_plan.py [--batches 1 1024] [--workers 0] [--out results/bench_plan.json]
 
 Cases: the paper's timing case (configs/gaits/paper_timing_case.yaml: one
 step, 30 waypoints; the paper reports 6.87 ms per plan, 146 plans/s, on one
 i7-11700K core) and the 4-step flat walk, each at the given batch sizes.
 Compile time is apart, outputs are block_until_ready, the steady state is
 the best of 3, the gait is jittered across the batch, and the stages of one
-iteration (DCM, dynamics = IK + CMM, QP) are timed alone. Same harness as `jaxcam bench`.
+iteration (DCM, dynamics = IK + CMM, QP) are timed alone. Same harness as `jaxcam bench`:
+plans/s with the batch split over one worker process per core (--workers 0),
+and, the baseline of the same run, of this one process on the whole batch.
 """
 
 from __future__ import annotations
@@ -25,6 +27,7 @@ def main():
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--batches", type=int, nargs="+", default=[1, 1024])
     ap.add_argument("--flat-batches", type=int, nargs="+", default=[1, 64])
+    ap.add_argument("--workers", type=int, default=0, help="worker processes (0: one per core)")
     ap.add_argument("--out", default="results/bench_plan.json")
     args = ap.parse_args()
     robot = load_robot("talos")
@@ -33,16 +36,17 @@ def main():
                                ("configs/gaits/paper_flat_walk.yaml", args.flat_batches)):
         st, p, _ = load_gait(gait_file)
         for b in batches:
-            r = bench_planner(robot, st, p, batch=b, method="cam", max_iter=2)
+            r = bench_planner(robot, st, p, batch=b, method="cam", max_iter=2, workers=args.workers)
             r["gait"] = gait_file
             rows.append(r)
             print(json.dumps(r))
-    print("\n| gait | batch | plans/s | ms/plan | compile s | DCM | dynamics (IK + CMM) | IK | CMM | QP "
-          "(ms/plan/iteration) |")
-    print("|---|---|---|---|---|---|---|---|---|---|")
+    print("\n| gait | batch | workers | plans/s | one process | ms/plan | compile s | DCM | dynamics (IK + CMM) "
+          "| IK | CMM | QP (ms/plan/iteration) |")
+    print("|---|---|---|---|---|---|---|---|---|---|---|---|")
     for r in rows:
         s = r["stage_ms_per_plan_per_iteration"]
-        print(f"| {Path(r['gait']).stem} | {r['batch']} | {r['plans_per_second']:.1f} | {r['ms_per_plan']:.2f} | "
+        print(f"| {Path(r['gait']).stem} | {r['batch']} | {r['workers']} | {r['plans_per_second']:.1f} | "
+              f"{r['plans_per_second_one_process']:.1f} | {r['ms_per_plan']:.2f} | "
               f"{r['compile_seconds']:.1f} | {s['dcm']:.3f} | {s['dynamics']:.2f} | {s['ik']:.2f} | {s['cmm']:.2f} | "
               f"{s.get('qp', 0):.2f} |")
     out = Path(args.out)

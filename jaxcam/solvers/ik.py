@@ -26,6 +26,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from jaxcam import kinematics as kin
+from jaxcam.solvers.block_inverse import BlockPattern, block_solve, check_pattern
 from jaxcam.rotations import so3_left_jacobian_inv, so3_log
 
 
@@ -36,6 +37,7 @@ class IKSettings(NamedTuple):
     tol: float = 1e-10  # converged when |r|_inf <= tol
     damping: float = 1e-6  # initial LM lambda (relative to the mean diagonal of J'J)
     step_tol: float = 1e-14  # stalled when the accepted step |dq|_inf is below this
+    radius: float = 1.0  # initial trust radius of the dogleg (|dq|_2 in qvel units: m and rad)
 
 
 class IKResult(NamedTuple):
@@ -95,6 +97,78 @@ def levenberg_marquardt(
     return IKResult(st.q, st.r, norm, st.it, norm <= s.tol)
 
 
+class _DoglegState(NamedTuple):
+    q: jax.Array
+    r: jax.Array
+    J: jax.Array
+    cost: jax.Array
+    radius: jax.Array
+    it: jax.Array
+    done: jax.Array
+
+
+def powell_dogleg(
+    residual_fn: Callable[[jax.Array], tuple[jax.Array, jax.Array]],
+    retract: Callable[[jax.Array, jax.Array], jax.Array],
+    solve: Callable[[jax.Array, jax.Array], jax.Array],
+    q0: jax.Array,
+    settings: IKSettings | None = None,
+) -> IKResult:
+    """Solve the square system r(q) = 0 from q0 by Powell's dogleg (the hybrid
+    method of MINPACK's hybrj; Nocedal and Wright, Numerical Optimization,
+    Alg. 4.1 and Sec. 4.1): the Newton step dq_N = -J^-1 r where it fits the
+    trust radius, else the path from the Cauchy step -|g|^2 / |J g|^2 g
+    (g = J'r) towards it, cut at the radius. The step is accepted when the
+    cost 1/2 |r|^2 falls by at least 1e-4 of the fall the linear model
+    predicts; the radius shrinks to |dq| / 4 below 1/4 of it and doubles
+    above 3/4 on a step at the radius.
+
+    ``solve(J, b)`` = J^-1 b: here the structured
+    :func:`jaxcam.solvers.block_inverse.block_solve`, no LAPACK. Same result
+    type and stopping rules as :func:`levenberg_marquardt`.
+    """
+    s = IKSettings() if settings is None else settings
+    r0, J0 = residual_fn(q0)
+    dt = r0.dtype
+    st = _DoglegState(q0, r0, J0, 0.5 * r0 @ r0, jnp.asarray(s.radius, dt), jnp.zeros((), jnp.int32),
+                      jnp.max(jnp.abs(r0)) <= s.tol)
+
+    def body(st: _DoglegState) -> _DoglegState:
+        dq_n = -solve(st.J, st.r)
+        g = st.J.T @ st.r
+        Jg = st.J @ g
+        dq_c = -(g @ g) / jnp.maximum(Jg @ Jg, 1e-300) * g
+        n_n, n_c = jnp.linalg.norm(dq_n), jnp.linalg.norm(dq_c)
+        # on the segment dq_c + tau (dq_n - dq_c), the tau in [0, 1] that reaches the radius
+        d = dq_n - dq_c
+        a, b, c = d @ d, 2.0 * dq_c @ d, n_c**2 - st.radius**2
+        tau = (-b + jnp.sqrt(jnp.maximum(b * b - 4.0 * a * c, 0.0))) / jnp.maximum(2.0 * a, 1e-300)
+        dq = jnp.where(n_n <= st.radius, dq_n,
+                       jnp.where(n_c >= st.radius, st.radius / jnp.maximum(n_c, 1e-300) * dq_c, dq_c + tau * d))
+        r_lin = st.r + st.J @ dq
+        predicted = st.cost - 0.5 * r_lin @ r_lin
+        q_new = retract(st.q, dq)
+        r_new, J_new = residual_fn(q_new)
+        cost_new = 0.5 * r_new @ r_new
+        ratio = (st.cost - cost_new) / jnp.maximum(predicted, 1e-300)
+        ok = jnp.isfinite(cost_new) & (cost_new < st.cost) & (ratio > 1e-4)
+        n_dq = jnp.linalg.norm(dq)
+        radius = jnp.where(ratio < 0.25, 0.25 * n_dq,
+                           jnp.where((ratio > 0.75) & (n_dq >= 0.99 * st.radius), 2.0 * st.radius, st.radius))
+        radius = jnp.where(jnp.isfinite(ratio), radius, 0.25 * n_dq)
+        q = jnp.where(ok, q_new, st.q)
+        r = jnp.where(ok, r_new, st.r)
+        J = jnp.where(ok, J_new, st.J)
+        cost = jnp.where(ok, cost_new, st.cost)
+        converged = jnp.max(jnp.abs(r)) <= s.tol
+        stalled = (ok & (jnp.max(jnp.abs(dq)) < s.step_tol)) | (radius < s.step_tol)
+        return _DoglegState(q, r, J, cost, radius, st.it + 1, converged | stalled)
+
+    st = jax.lax.while_loop(lambda st: (~st.done) & (st.it < s.max_iter), body, st)
+    norm = jnp.max(jnp.abs(st.r))
+    return IKResult(st.q, st.r, norm, st.it, norm <= s.tol)
+
+
 # --- the planner's whole-body tasks -------------------------------------------
 
 
@@ -105,6 +179,29 @@ class TaskSpec(NamedTuple):
     base_body: int
     posture_qpos: tuple[int, ...]  # qpos indices of the free joints q_f
     posture_dof: tuple[int, ...]  # their dof indices
+
+
+def task_block_pattern(tree: kin.KinTree, spec: TaskSpec, leg_dofs) -> BlockPattern | None:
+    """The block structure of the square task Jacobian (rows in the order of
+    :func:`whole_body_residual`) for :func:`jaxcam.solvers.block_inverse.block_inverse`:
+    each sole's 6 rows against its own leg's 6 dofs (``leg_dofs`` (2, 6),
+    left first), the rest against the rest. None when J is not square or a
+    sole's kinematic chain holds a dof of the other leg (then D is not block
+    diagonal and the dense inverse is used)."""
+    legs = np.asarray(leg_dofs, dtype=int).reshape(2, -1)
+    k = 18 + len(spec.posture_dof)
+    if k != tree.nv or legs.shape[1] != 6:
+        return None
+    chains = kin.chain_mask(tree)
+    for side in range(2):
+        if np.any(chains[tree.site_body[spec.sole_sites[side]], legs[1 - side]]):
+            return None
+    sole_rows = (tuple(range(6, 12)), tuple(range(12, 18)))
+    rest_rows = tuple(range(6)) + tuple(range(18, k))
+    rest_cols = tuple(int(d) for d in range(tree.nv) if d not in set(legs.ravel().tolist()))
+    pattern = BlockPattern(sole_rows, tuple(tuple(int(d) for d in leg) for leg in legs), rest_rows, rest_cols)
+    check_pattern(pattern, k)
+    return pattern
 
 
 def task_spec(robot) -> TaskSpec:
@@ -161,36 +258,40 @@ def whole_body_residual(tree: kin.KinTree, spec: TaskSpec, q: jax.Array, t: Pose
 
 
 def whole_body_ik(
-    tree: kin.KinTree, spec: TaskSpec, q0: jax.Array, targets: PoseTargets, settings: IKSettings | None = None
+    tree: kin.KinTree, spec: TaskSpec, q0: jax.Array, targets: PoseTargets, settings: IKSettings | None = None,
+    blocks: BlockPattern | None = None,
 ) -> IKResult:
     """IK of eq. (17) at one waypoint from q0 (warm start: the previous waypoint's q).
 
+    With ``blocks`` (the square task Jacobian's structure,
+    :func:`task_block_pattern`) Powell's dogleg on the square system, its
+    Newton steps by :func:`jaxcam.solvers.block_inverse.block_solve`;
+    without, Levenberg-Marquardt on the normal equations.
     Differentiable in forward and reverse mode by the implicit function
-    theorem (:func:`_ik_solution_jvp`), not through the LM iterations.
+    theorem (:func:`_ik_solution_jvp`), not through the iterations.
     """
     s = IKSettings() if settings is None else settings
-    return _ik_solve(spec, tree, targets, q0, s)
+    return _ik_solve(spec, blocks, tree, targets, q0, s)
 
 
-@functools.partial(jax.custom_jvp, nondiff_argnums=(0,))
-def _ik_solve(spec: TaskSpec, tree, targets, q0, s) -> IKResult:
-    return levenberg_marquardt(
-        lambda q: whole_body_residual(tree, spec, q, targets),
-        lambda q, dq: kin.integrate_qpos(tree, q, dq, 1.0),
-        q0,
-        s,
-    )
+@functools.partial(jax.custom_jvp, nondiff_argnums=(0, 1))
+def _ik_solve(spec: TaskSpec, blocks: BlockPattern | None, tree, targets, q0, s) -> IKResult:
+    residual = lambda q: whole_body_residual(tree, spec, q, targets)  # noqa: E731
+    retract = lambda q, dq: kin.integrate_qpos(tree, q, dq, 1.0)  # noqa: E731
+    if blocks is None:
+        return levenberg_marquardt(residual, retract, q0, s)
+    return powell_dogleg(residual, retract, lambda J, b: block_solve(blocks, J, b), q0, s)
 
 
 @_ik_solve.defjvp
-def _ik_solution_jvp(spec, primals, tangents):
+def _ik_solution_jvp(spec, blocks, primals, tangents):
     """d q* from r(q*; tree, targets) = 0 (least squares when not converged):
     dv = -(J'J)^-1 J' (dr/dtheta) dtheta in the tangent space, dq = (d retract / dv) dv.
     Linear in the tangents, so JAX transposes it for reverse mode; q0 and the
     settings carry no derivative (the solution does not depend on them)."""
     tree, targets, q0, s = primals
     d_tree, d_targets = tangents[0], tangents[1]
-    out = _ik_solve(spec, tree, targets, q0, s)
+    out = _ik_solve(spec, blocks, tree, targets, q0, s)
     q = out.q
     _, J = whole_body_residual(tree, spec, q, targets)
     _, dr = jax.jvp(lambda tr, tg: whole_body_residual(tr, spec, q, tg)[0], (tree, targets), (d_tree, d_targets))

@@ -84,6 +84,13 @@ class SplineJointOperator(NamedTuple):
     H: jax.Array  # (S, n_l, 6)
     row: jax.Array  # (m,)
     col: jax.Array  # (n,)
+    Rt: jax.Array  # (n_k, 3 S) [Pr; Vr; Ar]' stored once: A' y contracts over the samples, and a
+    # transpose inside the ADMM loop cost XLA:CPU a copy per iteration (a quarter of the QP's time)
+
+    @classmethod
+    def from_rows(cls, Pr, Vr, Ar, G, H, row, col) -> "SplineJointOperator":
+        """The operator of the spline rows and per-sample joint maps (``Rt`` derived)."""
+        return cls(Pr, Vr, Ar, G, H, row, col, jnp.concatenate([Pr, Vr, Ar]).T)
 
     @property
     def shape(self) -> tuple[int, int]:
@@ -106,7 +113,8 @@ class SplineJointOperator(NamedTuple):
         yp, yv, ya = self.split_rows(self.row * y)
         g_vel = jnp.sum(self.G * yv[:, :, None] + self.H * ya[:, :, None], axis=1)  # (S, 6)
         g_acc = jnp.sum(self.G * ya[:, :, None], axis=1)
-        X = self.Pr.T @ yp + self.Vr.T @ g_vel + self.Ar.T @ g_acc
+        S = yp.shape[0]  # Pr' yp + Vr' g_vel + Ar' g_acc:
+        X = self.Rt[:, :S] @ yp + self.Rt[:, S:2 * S] @ g_vel + self.Rt[:, 2 * S:] @ g_acc
         return self.col * X.reshape(-1)
 
     def gram(self, w):
