@@ -52,9 +52,21 @@ def _time(fn, args, repeats):
     return compile_s, best
 
 
-def _plans_fn(robot, st: gait.GaitStructure, method: str, max_iter: int):
+def _peak_rss_mb() -> float:
+    """This process's peak resident memory: VmHWM (a spawned worker's own,
+    where getrusage's ru_maxrss carries its parent's peak across exec)."""
+    try:
+        for line in open("/proc/self/status"):
+            if line.startswith("VmHWM:"):
+                return int(line.split()[1]) / 1024
+    except OSError:
+        pass
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+
+
+def _plans_fn(robot, st: gait.GaitStructure, method: str, max_iter: int, structured: bool):
     """The benchmarked function: Algorithm 1 with exactly max_iter iterations, vmapped."""
-    model = planner.planner_model(robot)
+    model = planner.planner_model(robot, structured)
     s = planner.PlannerSettings(tol=0.0)  # run exactly max_iter iterations
 
     def plans(pb):
@@ -66,7 +78,7 @@ def _plans_fn(robot, st: gait.GaitStructure, method: str, max_iter: int):
 def _worker_times(robot, st, pb, method, max_iter, repeats, barrier):
     """In a worker process: compile its share of the batch, then ``repeats``
     timed calls, each started at the barrier with the other workers."""
-    compiled = jax.jit(_plans_fn(robot, st, method, max_iter))
+    compiled = jax.jit(_plans_fn(robot, st, method, max_iter, True))
     t0 = time.perf_counter()
     compiled = compiled.lower(pb).compile()
     compile_s = time.perf_counter() - t0
@@ -77,7 +89,7 @@ def _worker_times(robot, st, pb, method, max_iter, repeats, barrier):
         t0 = time.perf_counter()
         jax.block_until_ready(compiled(pb))
         times.append(time.perf_counter() - t0)
-    return compile_s, times, resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+    return compile_s, times, _peak_rss_mb()
 
 
 def _time_workers(robot, st, pb, batch, method, max_iter, repeats, workers):
@@ -103,12 +115,16 @@ def bench_planner(robot, st: gait.GaitStructure, p: gait.GaitParams, batch: int 
     ``plans_per_second`` is that of ``workers`` processes, one per core, the
     batch split between them (``workers`` 0: one per available core);
     ``plans_per_second_one_process``, the named baseline, that of this
-    process alone on the whole batch, measured first in the same run."""
+    process alone on the whole batch, measured first in the same run.
+    A batch of one plans with ``planner_model(robot, structured=False)``
+    (LM and LAPACK: the lower latency), a larger batch with the structured
+    solvers (``structured`` in the result)."""
     workers = min(resolve_workers(workers), batch)
-    model = planner.planner_model(robot)
+    structured = batch > 1  # the planner's solver path for this regime (planner.planner_model)
+    model = planner.planner_model(robot, structured)
     pb = jittered_batch(p, st, batch)
     s = planner.PlannerSettings(tol=0.0)  # run exactly max_iter iterations
-    plans = _plans_fn(robot, st, method, max_iter)
+    plans = _plans_fn(robot, st, method, max_iter, structured)
 
     compile_s, total = _time(plans, (pb,), repeats)
     one_process = batch / total
@@ -171,12 +187,12 @@ def bench_planner(robot, st: gait.GaitStructure, p: gait.GaitParams, batch: int 
         stages["qp"] = _time(stage_qp, (pb, plan0, dyn0, W0), repeats)
     return {
         "robot": robot.name, "batch": batch, "method": method, "iterations": max_iter,
-        "waypoints": st.n_waypoints, "workers": workers, "plans_per_second": batch / total,
+        "waypoints": st.n_waypoints, "workers": workers, "structured": structured, "plans_per_second": batch / total,
         "ms_per_plan": 1e3 * total / batch, "plans_per_second_one_process": one_process,
         "worker_speedup": batch / total / one_process, "compile_seconds": compile_s,
         "worker_compile_seconds": workers_compile_s,
         "stage_ms_per_plan_per_iteration": {k: 1e3 * v[1] / batch for k, v in stages.items()},
-        "peak_rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024,
+        "peak_rss_mb": _peak_rss_mb(),
         "worker_peak_rss_mb": worker_rss,  # the largest worker's
         "anchor": "paper: 6.87 ms per plan (146 plans/s) on one i7-11700K core",
     }

@@ -50,7 +50,7 @@ def hermite_cam(t_w, L, Ld, tq):
 def per_iteration_cop(robot, st, p, out: "PlanOutput", rate_hz: float = 1000.0) -> dict:
     """Fig. 3 and 4 per iteration: the offsets and the dense multi-body CoP error of
     iteration 0 (the baseline) to the last, each validated at 1 kHz (vmapped)."""
-    model = planner.planner_model(robot)
+    model = planner.planner_model(robot, structured=False)  # one plan at a time: latency
     cp = out.cam_plan
     n = int(cp.iterations)
     times = jnp.asarray(dcm.dense_times(p, st, rate_hz))
@@ -74,7 +74,7 @@ def per_iteration_cop(robot, st, p, out: "PlanOutput", rate_hz: float = 1000.0) 
 
 def run_plan(robot, st: gait.GaitStructure, p: gait.GaitParams, method: str = "cam", max_iter: int = 5,
              settings: planner.PlannerSettings | None = None, rate_hz: float = 1000.0) -> PlanOutput:
-    model = planner.planner_model(robot)
+    model = planner.planner_model(robot, structured=False)  # one plan at a time: latency
     half = sole_half_sizes(robot)
     times = jnp.asarray(dcm.dense_times(p, st, rate_hz))
     s = planner.PlannerSettings() if settings is None else settings

@@ -68,8 +68,16 @@ class PlannerModel(NamedTuple):
         return self.dof_full_idx[self.leg_dofs]
 
 
-def planner_model(robot) -> PlannerModel:
-    """The planner's model of ``robot`` (a full :class:`jaxcam.Robot`): q_f locked."""
+def planner_model(robot, structured: bool = True) -> PlannerModel:
+    """The planner's model of ``robot`` (a full :class:`jaxcam.Robot`): q_f locked.
+
+    ``structured``: solve with the task Jacobian's block structure (Powell's
+    dogleg IK with Schur-complement Newton steps, J^-1 by blocks,
+    :mod:`jaxcam.solvers.block_inverse`), the faster for batches (timing
+    case, one core, batch 256: 131 plans/s against 117); False: LM on the
+    normal equations and LAPACK's J^-1, the faster for one plan at a time
+    (batch 1: 46 to 52 plans/s against 29 to 30: fewer, larger operations).
+    Both solve to the IK tolerance; plans agree to ~1e-9."""
     red = reduced_model(robot)
     r = red.robot
     spec = ik.task_spec(r)
@@ -81,7 +89,7 @@ def planner_model(robot) -> PlannerModel:
         base_rot0=fr.xmat[spec.base_body], mass=jnp.asarray(r.mass), leg_dofs=legs,
         qd_max=jnp.asarray(r.qvel_max[legs]), qdd_max=jnp.asarray(r.qacc_max[legs]),
         qpos_full_idx=red.qpos_idx, dof_full_idx=red.dof_idx, q_full_nominal=jnp.asarray(robot.q_nominal), nv_full=robot.nv,
-        blocks=ik.task_block_pattern(r.kin, spec, r.leg_dof_idx),
+        blocks=ik.task_block_pattern(r.kin, spec, r.leg_dof_idx) if structured else None,
     )
 
 

@@ -131,3 +131,23 @@ def test_dogleg_ik_reaches_the_lm_solution_and_reports_unreachable_targets(reduc
     assert not bool(res.converged)
     assert np.all(np.isfinite(np.asarray(res.q))) and np.isfinite(float(res.residual_norm))
     assert float(res.residual_norm) > 0.1
+
+
+def test_structured_and_dense_planner_paths_give_the_same_dynamics(talos):
+    """computeIKwithCMM along a gait's samples: dogleg + block inverse against LM + LAPACK."""
+    from jaxcam import dcm, gait
+
+    st, p, _ = gait.load_gait("configs/gaits/paper_timing_case.yaml")
+    plan = dcm.plan_dcm(p, st)
+    out = []
+    for structured in (True, False):
+        m = planner.planner_model(talos, structured)
+        W = planner.default_swing_waypoints(p, st)
+        f = jax.jit(lambda X, Xd, Xdd, t, m=m, W=W: planner.dynamics_along(m, p, st, W, X, Xd, Xdd, t, m.q_nominal))
+        out.append(f(*planner.dynamics_samples(st, plan)))
+    a, b = out
+    assert bool(jnp.all(a.ik_converged)) and bool(jnp.all(b.ik_converged))
+    # both solve to |r| <= 1e-10: q differs by ~5e-10, amplified by J^-1 (entries ~6) and its derivatives
+    for name, atol in (("q", 2e-9), ("qd", 5e-9), ("qdd", 5e-8), ("cam_rate", 5e-8), ("J_inv", 2e-8)):
+        np.testing.assert_allclose(np.asarray(getattr(a, name)), np.asarray(getattr(b, name)), rtol=0, atol=atol,
+                                   err_msg=name)
