@@ -64,9 +64,8 @@ def _peak_rss_mb() -> float:
     return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
 
 
-def _plans_fn(robot, st: gait.GaitStructure, method: str, max_iter: int, structured: bool):
+def _plans_fn(model: planner.PlannerModel, st: gait.GaitStructure, method: str, max_iter: int):
     """The benchmarked function: Algorithm 1 with exactly max_iter iterations, vmapped."""
-    model = planner.planner_model(robot, structured)
     s = planner.PlannerSettings(tol=0.0)  # run exactly max_iter iterations
 
     def plans(pb):
@@ -78,7 +77,7 @@ def _plans_fn(robot, st: gait.GaitStructure, method: str, max_iter: int, structu
 def _worker_times(robot, st, pb, method, max_iter, repeats, barrier):
     """In a worker process: compile its share of the batch, then ``repeats``
     timed calls, each started at the barrier with the other workers."""
-    compiled = jax.jit(_plans_fn(robot, st, method, max_iter, True))
+    compiled = jax.jit(_plans_fn(planner.planner_model(robot, structured=True), st, method, max_iter))
     t0 = time.perf_counter()
     compiled = compiled.lower(pb).compile()
     compile_s = time.perf_counter() - t0
@@ -124,7 +123,7 @@ def bench_planner(robot, st: gait.GaitStructure, p: gait.GaitParams, batch: int 
     model = planner.planner_model(robot, structured)
     pb = jittered_batch(p, st, batch)
     s = planner.PlannerSettings(tol=0.0)  # run exactly max_iter iterations
-    plans = _plans_fn(robot, st, method, max_iter, structured)
+    plans = _plans_fn(model, st, method, max_iter)
 
     compile_s, total = _time(plans, (pb,), repeats)
     one_process = batch / total

@@ -349,9 +349,10 @@ def _chunk_indices(cfg: SweepConfig, c: int) -> list[int]:
     return list(range(c * cfg.chunk, min(len(cfg.rows), (c + 1) * cfg.chunk)))
 
 
-def _compiled(cfg: SweepConfig):
-    """({method: executable} for the sweep's chunk shape, compile seconds spent now)."""
-    st, base, settings, margin = _inputs(cfg)
+def _compiled(cfg: SweepConfig, inputs):
+    """({method: executable} for the sweep's chunk shape, compile seconds spent now);
+    ``inputs`` = :func:`_inputs` (cfg)."""
+    st, base, settings, margin = inputs
     pb0 = gait_batch(st, base, [cfg.rows[0]] * cfg.chunk)
     compiled, compile_s = {}, 0.0
     for m in cfg.methods:
@@ -365,8 +366,9 @@ def compute_chunk(cfg: SweepConfig, c: int, parts: str | os.PathLike) -> tuple[i
     (atomically). Runs in this process or in a worker (:mod:`jaxcam.workers`);
     the executables are compiled on first use in a process and kept.
     Returns (c, gaits in it, compute seconds, compile seconds spent)."""
-    st, base, settings, margin = _inputs(cfg)
-    compiled, compile_s = _compiled(cfg)
+    inputs = _inputs(cfg)
+    st, base, settings, margin = inputs
+    compiled, compile_s = _compiled(cfg, inputs)
     idx = _chunk_indices(cfg, c)
     rows_c = [cfg.rows[i] for i in idx]
     padded = rows_c + [rows_c[-1]] * (cfg.chunk - len(rows_c))  # fixed shape: one compile
@@ -452,7 +454,7 @@ def run_sweep(cfg: SweepConfig, out: str | os.PathLike, resume: bool = False, pr
     computed, compile_s, compute_s = 0, 0.0, 0.0
     if workers == 1:
         if todo:  # compile apart from the steady state (one compile per method: every chunk has one shape)
-            compile_s = _compiled(cfg)[1]
+            compile_s = _compiled(cfg, _inputs(cfg))[1]
         for c in todo:
             _, k, dt, _ = compute_chunk(cfg, c, parts)
             compute_s += dt

@@ -38,15 +38,15 @@ def test_resumed_sweep_gives_the_same_table(straight):
 
 def test_worker_processes_write_the_same_table(straight):
     """Two spawned workers, one per core, each computing whole chunks: the same results, bit for bit
-    (the CAM-aware method alone, so that each worker compiles one evaluator)."""
+    (the baseline alone, the cheapest evaluator to compile, once in each worker)."""
     tmp, cfg, _, rows = straight
-    cam = load_sweep(_write(tmp, "cam_only", methods=["cam"]))
+    one = load_sweep(_write(tmp, "baseline_only", methods=["baseline"]))
     out = tmp / "workers"
-    summary = run_sweep(cam, out, progress=False, workers=2)
+    summary = run_sweep(one, out, progress=False, workers=2)
     assert summary["workers"] == 2 and summary["complete"]
-    assert _results(read_table(out / "table.csv")) == _results([r for r in rows if r["method"] == "cam"])
+    assert _results(read_table(out / "table.csv")) == _results([r for r in rows if r["method"] == "baseline"])
     with pytest.raises(ValueError, match="workers = -1"):
-        run_sweep(cam, tmp / "bad", progress=False, workers=-1)
+        run_sweep(one, tmp / "bad", progress=False, workers=-1)
 
 
 def test_reason_codes_and_no_nan_leak(straight):

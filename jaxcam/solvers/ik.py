@@ -48,14 +48,23 @@ class IKResult(NamedTuple):
     converged: jax.Array  # bool
 
 
-class _LMState(NamedTuple):
+class _IterState(NamedTuple):
+    """An iterate of :func:`levenberg_marquardt` or :func:`powell_dogleg`;
+    ``step`` is the LM damping lambda or the dogleg's trust radius."""
+
     q: jax.Array
     r: jax.Array
     J: jax.Array
     cost: jax.Array
-    lam: jax.Array
+    step: jax.Array
     it: jax.Array
     done: jax.Array
+
+
+def _accepted(st: _IterState, ok, q_new, r_new, J_new, cost_new):
+    """(q, r, J, cost) of the new point where ``ok``, else of the old."""
+    return tuple(jnp.where(ok, new, old) for new, old in ((q_new, st.q), (r_new, st.r), (J_new, st.J),
+                                                            (cost_new, st.cost)))
 
 
 def levenberg_marquardt(
@@ -72,39 +81,26 @@ def levenberg_marquardt(
     s = IKSettings() if settings is None else settings
     r0, J0 = residual_fn(q0)
     lam0 = jnp.asarray(s.damping, r0.dtype)
-    st = _LMState(q0, r0, J0, 0.5 * r0 @ r0, lam0, jnp.zeros((), jnp.int32), jnp.max(jnp.abs(r0)) <= s.tol)
+    st = _IterState(q0, r0, J0, 0.5 * r0 @ r0, lam0, jnp.zeros((), jnp.int32), jnp.max(jnp.abs(r0)) <= s.tol)
 
-    def body(st: _LMState) -> _LMState:
+    def body(st: _IterState) -> _IterState:
         JtJ = st.J.T @ st.J
         g = st.J.T @ st.r
         D = jnp.diag(JtJ) + 1e-9
-        dq = -jnp.linalg.solve(JtJ + st.lam * jnp.diag(D), g)
+        dq = -jnp.linalg.solve(JtJ + st.step * jnp.diag(D), g)
         q_new = retract(st.q, dq)
         r_new, J_new = residual_fn(q_new)
         cost_new = 0.5 * r_new @ r_new
         ok = jnp.isfinite(cost_new) & (cost_new < st.cost)
-        q = jnp.where(ok, q_new, st.q)
-        r = jnp.where(ok, r_new, st.r)
-        J = jnp.where(ok, J_new, st.J)
-        cost = jnp.where(ok, cost_new, st.cost)
-        lam = jnp.where(ok, jnp.maximum(st.lam / 3.0, 1e-15), jnp.minimum(st.lam * 4.0, 1e12))
+        q, r, J, cost = _accepted(st, ok, q_new, r_new, J_new, cost_new)
+        lam = jnp.where(ok, jnp.maximum(st.step / 3.0, 1e-15), jnp.minimum(st.step * 4.0, 1e12))
         converged = jnp.max(jnp.abs(r)) <= s.tol
-        stalled = (ok & (jnp.max(jnp.abs(dq)) < s.step_tol)) | (st.lam >= 1e12)
-        return _LMState(q, r, J, cost, lam, st.it + 1, converged | stalled)
+        stalled = (ok & (jnp.max(jnp.abs(dq)) < s.step_tol)) | (st.step >= 1e12)
+        return _IterState(q, r, J, cost, lam, st.it + 1, converged | stalled)
 
     st = jax.lax.while_loop(lambda st: (~st.done) & (st.it < s.max_iter), body, st)
     norm = jnp.max(jnp.abs(st.r))
     return IKResult(st.q, st.r, norm, st.it, norm <= s.tol)
-
-
-class _DoglegState(NamedTuple):
-    q: jax.Array
-    r: jax.Array
-    J: jax.Array
-    cost: jax.Array
-    radius: jax.Array
-    it: jax.Array
-    done: jax.Array
 
 
 def powell_dogleg(
@@ -130,10 +126,10 @@ def powell_dogleg(
     s = IKSettings() if settings is None else settings
     r0, J0 = residual_fn(q0)
     dt = r0.dtype
-    st = _DoglegState(q0, r0, J0, 0.5 * r0 @ r0, jnp.asarray(s.radius, dt), jnp.zeros((), jnp.int32),
+    st = _IterState(q0, r0, J0, 0.5 * r0 @ r0, jnp.asarray(s.radius, dt), jnp.zeros((), jnp.int32),
                       jnp.max(jnp.abs(r0)) <= s.tol)
 
-    def body(st: _DoglegState) -> _DoglegState:
+    def body(st: _IterState) -> _IterState:
         dq_n = -solve(st.J, st.r)
         g = st.J.T @ st.r
         Jg = st.J @ g
@@ -141,10 +137,10 @@ def powell_dogleg(
         n_n, n_c = jnp.linalg.norm(dq_n), jnp.linalg.norm(dq_c)
         # on the segment dq_c + tau (dq_n - dq_c), the tau in [0, 1] that reaches the radius
         d = dq_n - dq_c
-        a, b, c = d @ d, 2.0 * dq_c @ d, n_c**2 - st.radius**2
+        a, b, c = d @ d, 2.0 * dq_c @ d, n_c**2 - st.step**2
         tau = (-b + jnp.sqrt(jnp.maximum(b * b - 4.0 * a * c, 0.0))) / jnp.maximum(2.0 * a, 1e-300)
-        dq = jnp.where(n_n <= st.radius, dq_n,
-                       jnp.where(n_c >= st.radius, st.radius / jnp.maximum(n_c, 1e-300) * dq_c, dq_c + tau * d))
+        dq = jnp.where(n_n <= st.step, dq_n,
+                       jnp.where(n_c >= st.step, st.step / jnp.maximum(n_c, 1e-300) * dq_c, dq_c + tau * d))
         r_lin = st.r + st.J @ dq
         predicted = st.cost - 0.5 * r_lin @ r_lin
         q_new = retract(st.q, dq)
@@ -154,15 +150,12 @@ def powell_dogleg(
         ok = jnp.isfinite(cost_new) & (cost_new < st.cost) & (ratio > 1e-4)
         n_dq = jnp.linalg.norm(dq)
         radius = jnp.where(ratio < 0.25, 0.25 * n_dq,
-                           jnp.where((ratio > 0.75) & (n_dq >= 0.99 * st.radius), 2.0 * st.radius, st.radius))
+                           jnp.where((ratio > 0.75) & (n_dq >= 0.99 * st.step), 2.0 * st.step, st.step))
         radius = jnp.where(jnp.isfinite(ratio), radius, 0.25 * n_dq)
-        q = jnp.where(ok, q_new, st.q)
-        r = jnp.where(ok, r_new, st.r)
-        J = jnp.where(ok, J_new, st.J)
-        cost = jnp.where(ok, cost_new, st.cost)
+        q, r, J, cost = _accepted(st, ok, q_new, r_new, J_new, cost_new)
         converged = jnp.max(jnp.abs(r)) <= s.tol
         stalled = (ok & (jnp.max(jnp.abs(dq)) < s.step_tol)) | (radius < s.step_tol)
-        return _DoglegState(q, r, J, cost, radius, st.it + 1, converged | stalled)
+        return _IterState(q, r, J, cost, radius, st.it + 1, converged | stalled)
 
     st = jax.lax.while_loop(lambda st: (~st.done) & (st.it < s.max_iter), body, st)
     norm = jnp.max(jnp.abs(st.r))
