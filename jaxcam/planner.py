@@ -76,7 +76,9 @@ def planner_model(robot, structured: bool = True) -> PlannerModel:
     :mod:`jaxcam.solvers.block_inverse`), the faster for batches (timing
     case, one core, batch 256: 131 plans/s against 117); False: LM on the
     normal equations and LAPACK's J^-1, the faster for one plan at a time
-    (batch 1: 46 to 52 plans/s against 29 to 30: fewer, larger operations).
+    (batch 1: 46 to 52 plans/s against 29 to 30: fewer, larger operations;
+    the sweep's chunks of 16 also: 1.67 gaits/s against 1.49, and half the
+    compile time).
     Both solve to the IK tolerance; plans agree to ~1e-9."""
     red = reduced_model(robot)
     r = red.robot

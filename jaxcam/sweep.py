@@ -275,7 +275,7 @@ def chunk_fn(robot_name: str, gait_file: str, method: str, cfg: SweepConfig):
 
         robot = load_robot(robot_name)
         st, _, _ = gait.load_gait(gait_file)
-        model = planner.planner_model(robot)
+        model = planner.planner_model(robot, structured=False)  # chunks of ~16: latency-bound (README)
         half = sole_half_sizes(robot)
 
         def one(p, settings, margin):

@@ -36,6 +36,7 @@ def test_resumed_sweep_gives_the_same_table(straight):
         run_sweep(other, out, resume=True, progress=False)
 
 
+@pytest.mark.slow  # ~50 s: two processes start and compile (the pinning itself: tests/test_workers.py)
 def test_worker_processes_write_the_same_table(straight):
     """Two spawned workers, one per core, each computing whole chunks: the same results, bit for bit
     (the baseline alone, the cheapest evaluator to compile, once in each worker)."""
