@@ -86,25 +86,32 @@ def small_inverse(M: jax.Array) -> jax.Array:
     return A[:, n:]
 
 
+def _schur(pattern: BlockPattern, Jp: jax.Array):
+    """The pieces both :func:`block_inverse` and :func:`block_solve` use, from
+    the permuted Jp = [[D, C], [E, F]]: (the spans of D's blocks, their
+    inverses, D^-1 C, E, S^-1 with S = F - E D^-1 C)."""
+    sizes = [len(r) for r in pattern.diag_rows]
+    ends = np.cumsum(sizes)
+    spans = list(zip(ends - np.asarray(sizes), ends))
+    nd = int(ends[-1])
+    D_inv = [small_inverse(Jp[a:c, a:c]) for a, c in spans]
+    C, E, F = Jp[:nd, nd:], Jp[nd:, :nd], Jp[nd:, nd:]
+    DiC = jnp.concatenate([Di @ C[a:c] for Di, (a, c) in zip(D_inv, spans)])  # D^-1 C
+    return spans, D_inv, DiC, E, small_inverse(F - E @ DiC)
+
+
 def block_inverse(pattern: BlockPattern | None, J: jax.Array) -> jax.Array:
     """J^-1 by the Schur complement of the block-diagonal D (module docstring);
     ``pattern`` None: the dense inverse. J must be square."""
     if pattern is None:
         return jnp.linalg.inv(J)
     rows, cols = pattern.row_order, pattern.col_order
-    Jp = J[rows][:, cols]  # [[D, C], [E, F]]
-    sizes = [len(r) for r in pattern.diag_rows]
-    nd = sum(sizes)
-    starts = np.cumsum([0] + sizes)
-    D_inv = [small_inverse(Jp[a:b, a:b]) for a, b in zip(starts[:-1], starts[1:])]
-    C, E, F = Jp[:nd, nd:], Jp[nd:, :nd], Jp[nd:, nd:]
-    DiC = jnp.concatenate([Di @ C[a:b] for Di, a, b in zip(D_inv, starts[:-1], starts[1:])])  # D^-1 C
-    EDi = jnp.concatenate([E[:, a:b] @ Di for Di, a, b in zip(D_inv, starts[:-1], starts[1:])], axis=1)  # E D^-1
-    S_inv = small_inverse(F - E @ DiC)
+    spans, D_inv, DiC, E, S_inv = _schur(pattern, J[rows][:, cols])
+    EDi = jnp.concatenate([E[:, a:c] @ Di for Di, (a, c) in zip(D_inv, spans)], axis=1)  # E D^-1
     top_right = -DiC @ S_inv
     top_left = -top_right @ EDi
-    for Di, a, b in zip(D_inv, starts[:-1], starts[1:]):
-        top_left = top_left.at[a:b, a:b].add(Di)
+    for Di, (a, c) in zip(D_inv, spans):
+        top_left = top_left.at[a:c, a:c].add(Di)
     Xp = jnp.block([[top_left, top_right], [-S_inv @ EDi, S_inv]])  # (J_p)^-1: rows = cols of J, permuted
     inv_r, inv_c = np.argsort(rows), np.argsort(cols)
     return Xp[inv_c][:, inv_r]
@@ -116,14 +123,10 @@ def block_solve(pattern: BlockPattern | None, J: jax.Array, b: jax.Array) -> jax
     if pattern is None:
         return jnp.linalg.solve(J, b)
     rows, cols = pattern.row_order, pattern.col_order
-    Jp, bp = J[rows][:, cols], b[rows]
-    sizes = [len(r) for r in pattern.diag_rows]
-    nd = sum(sizes)
-    spans = list(zip(np.cumsum([0] + sizes)[:-1], np.cumsum(sizes)))
-    D_inv = [small_inverse(Jp[a:c, a:c]) for a, c in spans]
-    C, E, F = Jp[:nd, nd:], Jp[nd:, :nd], Jp[nd:, nd:]
-    DiC = jnp.concatenate([Di @ C[a:c] for Di, (a, c) in zip(D_inv, spans)])
+    bp = b[rows]
+    spans, D_inv, DiC, E, S_inv = _schur(pattern, J[rows][:, cols])
+    nd = spans[-1][1]
     Dib = jnp.concatenate([Di @ bp[a:c] for Di, (a, c) in zip(D_inv, spans)])
-    v = small_inverse(F - E @ DiC) @ (bp[nd:] - E @ Dib)
+    v = S_inv @ (bp[nd:] - E @ Dib)
     u = Dib - DiC @ v
     return jnp.concatenate([u, v])[np.argsort(cols)]
