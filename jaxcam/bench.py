@@ -7,8 +7,9 @@ The gait varies across the batch (step length +-5 %, t_ss +-3 %), so no
 plan is shared. With ``workers`` > 1 the batch is split over that many
 worker processes, one pinned to each core (:mod:`jaxcam.workers`: XLA:CPU
 keeps this work on one thread), after the single-process run of the whole
-batch, the baseline of the same run. The stage breakdown times each stage of one Algorithm-1
-iteration on the same batch, jitted alone, at the samples of one iteration
+batch, the baseline of the same run. Each process vmaps sub-batches of
+``chunk`` plans (:data:`CHUNK`). The stage breakdown times each stage of one
+Algorithm-1 iteration on the first sub-batch, jitted alone, at the samples of one iteration
 (the waypoints, and with the swing QP the single-support midpoints too):
 DCM (eqs. 9-12); "dynamics", computeIKwithCMM along them (the loop's scan,
 eq. 17); its two halves alone, "ik" (each sample from the warm start the
@@ -64,20 +65,32 @@ def _peak_rss_mb() -> float:
     return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
 
 
-def _plans_fn(model: planner.PlannerModel, st: gait.GaitStructure, method: str, max_iter: int):
-    """The benchmarked function: Algorithm 1 with exactly max_iter iterations, vmapped."""
+CHUNK = 32
+"""Plans vmapped together: a larger batch runs in sub-batches of this size
+(``jax.lax.map(..., batch_size=CHUNK)``), since the vmap of a whole large
+batch spills the caches (timing case, one core, batch 256: 108 plans/s in
+one vmap, 130 to 132 in sub-batches of 16, 32 or 64)."""
+
+
+def _plans_fn(model: planner.PlannerModel, st: gait.GaitStructure, method: str, max_iter: int, chunk: int = CHUNK):
+    """The benchmarked function: Algorithm 1 with exactly max_iter iterations,
+    vmapped over sub-batches of ``chunk`` plans."""
     s = planner.PlannerSettings(tol=0.0)  # run exactly max_iter iterations
 
-    def plans(pb):
-        res = jax.vmap(lambda q: planner.plan_cam(model, q, st, method=method, settings=s, max_iter=max_iter))(pb)
+    def one(q):
+        res = planner.plan_cam(model, q, st, method=method, settings=s, max_iter=max_iter)
         return res.delta_e_xy, res.W, res.qp_status
+
+    def plans(pb):
+        batch = jax.tree_util.tree_leaves(pb)[0].shape[0]
+        return jax.vmap(one)(pb) if batch <= chunk else jax.lax.map(one, pb, batch_size=chunk)
     return plans
 
 
-def _worker_times(robot, st, pb, method, max_iter, repeats, barrier):
+def _worker_times(robot, st, pb, method, max_iter, repeats, barrier, chunk):
     """In a worker process: compile its share of the batch, then ``repeats``
     timed calls, each started at the barrier with the other workers."""
-    compiled = jax.jit(_plans_fn(planner.planner_model(robot, structured=True), st, method, max_iter))
+    compiled = jax.jit(_plans_fn(planner.planner_model(robot, structured=True), st, method, max_iter, chunk))
     t0 = time.perf_counter()
     compiled = compiled.lower(pb).compile()
     compile_s = time.perf_counter() - t0
@@ -91,7 +104,7 @@ def _worker_times(robot, st, pb, method, max_iter, repeats, barrier):
     return compile_s, times, _peak_rss_mb()
 
 
-def _time_workers(robot, st, pb, batch, method, max_iter, repeats, workers):
+def _time_workers(robot, st, pb, batch, method, max_iter, repeats, workers, chunk):
     """Steady-state seconds of the whole batch split over ``workers`` processes
     (one per core, :mod:`jaxcam.workers`): per repeat the slowest worker's
     time (all start together), best of the repeats; and the longest compile."""
@@ -101,14 +114,15 @@ def _time_workers(robot, st, pb, batch, method, max_iter, repeats, workers):
     parts = [jax.tree_util.tree_map(lambda a, i=i: np.asarray(a[bounds[i]:bounds[i + 1]]), pb) for i in range(workers)]
     with mp.get_context("spawn").Manager() as manager, worker_pool(workers) as pool:
         barrier = manager.Barrier(workers)
-        futures = [pool.submit(_worker_times, robot, st, part, method, max_iter, repeats, barrier) for part in parts]
+        futures = [pool.submit(_worker_times, robot, st, part, method, max_iter, repeats, barrier, chunk)
+                   for part in parts]
         results = [f.result() for f in futures]
     per_repeat = np.max(np.array([r[1] for r in results]), axis=0)
     return max(r[0] for r in results), float(per_repeat.min()), max(r[2] for r in results)
 
 
 def bench_planner(robot, st: gait.GaitStructure, p: gait.GaitParams, batch: int = 1, method: str = "cam",
-                  max_iter: int = 2, repeats: int = 3, workers: int = 1) -> dict:
+                  max_iter: int = 2, repeats: int = 3, workers: int = 1, chunk: int = CHUNK) -> dict:
     """Throughput of Algorithm 1 on a jittered batch (module docstring).
 
     ``plans_per_second`` is that of ``workers`` processes, one per core, the
@@ -117,21 +131,27 @@ def bench_planner(robot, st: gait.GaitStructure, p: gait.GaitParams, batch: int 
     process alone on the whole batch, measured first in the same run.
     A batch of one plans with ``planner_model(robot, structured=False)``
     (LM and LAPACK: the lower latency), a larger batch with the structured
-    solvers (``structured`` in the result)."""
+    solvers (``structured`` in the result). Each process vmaps ``chunk``
+    plans at a time (:data:`CHUNK`)."""
+    if int(chunk) < 1:
+        raise ValueError(f"chunk = {chunk}: must be >= 1")
     workers = min(resolve_workers(workers), batch)
     structured = batch > 1  # the planner's solver path for this regime (planner.planner_model)
     model = planner.planner_model(robot, structured)
     pb = jittered_batch(p, st, batch)
     s = planner.PlannerSettings(tol=0.0)  # run exactly max_iter iterations
-    plans = _plans_fn(model, st, method, max_iter)
+    plans = _plans_fn(model, st, method, max_iter, chunk)
 
     compile_s, total = _time(plans, (pb,), repeats)
     one_process = batch / total
     workers_compile_s = worker_rss = None
     if workers > 1:
-        workers_compile_s, total, worker_rss = _time_workers(robot, st, pb, batch, method, max_iter, repeats, workers)
+        workers_compile_s, total, worker_rss = _time_workers(robot, st, pb, batch, method, max_iter, repeats, workers,
+                                                             chunk)
 
-    # --- stage breakdown (one iteration's work, same batch) ---
+    # --- stage breakdown (one iteration's work, on the first sub-batch of the same batch) ---
+    n_stage = min(chunk, batch)
+    pb = jax.tree_util.tree_map(lambda a: a[:n_stage], pb)
     # the samples of one iteration: waypoints (+ single-support midpoints with the swing QP), time order
     use_swing = method in ("swing", "cam")
     W0 = jax.vmap(lambda q: planner.default_swing_waypoints(q, st))(pb)
@@ -186,11 +206,12 @@ def bench_planner(robot, st: gait.GaitStructure, p: gait.GaitParams, batch: int 
         stages["qp"] = _time(stage_qp, (pb, plan0, dyn0, W0), repeats)
     return {
         "robot": robot.name, "batch": batch, "method": method, "iterations": max_iter,
-        "waypoints": st.n_waypoints, "workers": workers, "structured": structured, "plans_per_second": batch / total,
+        "waypoints": st.n_waypoints, "workers": workers, "chunk": chunk, "structured": structured,
+        "plans_per_second": batch / total,
         "ms_per_plan": 1e3 * total / batch, "plans_per_second_one_process": one_process,
         "worker_speedup": batch / total / one_process, "compile_seconds": compile_s,
         "worker_compile_seconds": workers_compile_s,
-        "stage_ms_per_plan_per_iteration": {k: 1e3 * v[1] / batch for k, v in stages.items()},
+        "stage_ms_per_plan_per_iteration": {k: 1e3 * v[1] / n_stage for k, v in stages.items()},
         "peak_rss_mb": _peak_rss_mb(),
         "worker_peak_rss_mb": worker_rss,  # the largest worker's
         "anchor": "paper: 6.87 ms per plan (146 plans/s) on one i7-11700K core",

@@ -140,7 +140,7 @@ def _cmd_plan(args) -> int:
 
 def _cmd_bench(args) -> int:
     """Steady-state plans/s of Algorithm 1 on a jittered batch of one gait."""
-    from jaxcam.bench import bench_planner
+    from jaxcam.bench import CHUNK, bench_planner
 
     if args.batch < 1:
         print(f"error: --batch {args.batch}: must be >= 1", file=sys.stderr)
@@ -152,14 +152,19 @@ def _cmd_bench(args) -> int:
     if args.workers < 0:
         print(f"error: --workers {args.workers}: allowed 0 (one per core) or a count >= 1", file=sys.stderr)
         return 2
+    chunk = CHUNK if args.chunk is None else args.chunk
+    if chunk < 1:
+        print(f"error: --chunk {chunk}: must be >= 1", file=sys.stderr)
+        return 2
     r = bench_planner(robot, st, params, batch=args.batch, method=args.method, max_iter=args.max_iter,
-                      workers=args.workers)
+                      workers=args.workers, chunk=chunk)
     if args.json:
         print(json.dumps(r))
         return 0
     stages = ", ".join(f"{k} {v:.2f}" for k, v in r["stage_ms_per_plan_per_iteration"].items())
     print(f"{r['robot']} {r['method']}, batch {r['batch']}, {r['waypoints']} waypoints, {r['iterations']} iterations: "
-          f"{r['plans_per_second']:.1f} plans/s ({r['ms_per_plan']:.2f} ms/plan) on {r['workers']} worker process(es), "
+          f"{r['plans_per_second']:.1f} plans/s ({r['ms_per_plan']:.2f} ms/plan) on {r['workers']} worker process(es) "
+          f"in sub-batches of {r['chunk']}, "
           f"{r['plans_per_second_one_process']:.1f} in one process; compile {r['compile_seconds']:.1f} s; "
           f"stages ms/plan/iteration: {stages}; peak RSS {r['peak_rss_mb']:.0f} MB ({r['anchor']})")
     return 0
@@ -302,6 +307,9 @@ def build_parser() -> argparse.ArgumentParser:
     b.add_argument("--batch", type=int, default=1)
     b.add_argument("--workers", type=int, default=0,
                    help="worker processes, one pinned per core, the batch split between them (0: one per core)")
+    b.add_argument("--chunk", type=int, default=None,
+                   help="plans vmapped together; a larger batch runs in sub-batches of this size "
+                        "(default jaxcam.bench.CHUNK = 32)")
     b.add_argument("--json", action="store_true")
     b.set_defaults(func=_cmd_bench)
     sw = sub.add_parser("sweep", help="speed-feasibility sweep of a gait grid, baseline and CAM-aware")

@@ -100,7 +100,7 @@ def test_implicit_gradient_through_the_operator_matches_finite_differences():
     c = jnp.asarray(np.random.default_rng(1).normal(size=q.shape))
 
     def f(G, H, Vr):
-        sol = ADMM().run(QP(P, q, op._replace(G=G, H=H, Vr=Vr), lo, up), TIGHT)
+        sol = ADMM().run(QP(P, q, SplineJointOperator.from_rows(op.Pr, Vr, op.Ar, G, H, op.row, op.col), lo, up), TIGHT)
         return c @ sol.x + 0.1 * jnp.sum(sol.z**2)
 
     check_grads(f, (op.G, op.H, op.Vr), order=1, modes=["rev"], eps=1e-6, atol=1e-4, rtol=1e-4)

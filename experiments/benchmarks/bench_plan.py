@@ -1,6 +1,7 @@
 """Benchmark: plans/s of Algorithm 1 (CAM-aware, two iterations) on Talos.
 
-    python experiments/benchmarks/bench_plan.py [--batches 1 1024] [--workers 0] [--out results/bench_plan.json]
+    python experiments/benchmarks/bench_plan.py [--batches 1 1024] [--workers 0] [--chunk 32]
+        [--out results/bench_plan.json]
 
 Cases: the paper's timing case (configs/gaits/paper_timing_case.yaml: one
 step, 30 waypoints; the paper reports 6.87 ms per plan, 146 plans/s, on one
@@ -18,7 +19,7 @@ import argparse
 import json
 from pathlib import Path
 
-from jaxcam.bench import bench_planner
+from jaxcam.bench import CHUNK, bench_planner
 from jaxcam.gait import load_gait
 from jaxcam.robot import load_robot
 
@@ -28,6 +29,7 @@ def main():
     ap.add_argument("--batches", type=int, nargs="+", default=[1, 1024])
     ap.add_argument("--flat-batches", type=int, nargs="+", default=[1, 64])
     ap.add_argument("--workers", type=int, default=0, help="worker processes (0: one per core)")
+    ap.add_argument("--chunk", type=int, default=CHUNK, help="plans vmapped together (sub-batches of a larger batch)")
     ap.add_argument("--out", default="results/bench_plan.json")
     args = ap.parse_args()
     robot = load_robot("talos")
@@ -36,7 +38,8 @@ def main():
                                ("configs/gaits/paper_flat_walk.yaml", args.flat_batches)):
         st, p, _ = load_gait(gait_file)
         for b in batches:
-            r = bench_planner(robot, st, p, batch=b, method="cam", max_iter=2, workers=args.workers)
+            r = bench_planner(robot, st, p, batch=b, method="cam", max_iter=2, workers=args.workers,
+                              chunk=args.chunk)
             r["gait"] = gait_file
             rows.append(r)
             print(json.dumps(r))

@@ -77,20 +77,35 @@ class SplineJointOperator(NamedTuple):
     swing's velocity and acceleration to the joint rates.
     """
 
-    Pr: jax.Array  # (S, n_k) position rows
-    Vr: jax.Array  # (S, n_k) velocity rows
-    Ar: jax.Array  # (S, n_k) acceleration rows
+    R: jax.Array  # (3 S, n_k) the spline rows [p_s; v_s; a_s] (positions, velocities, accelerations)
     G: jax.Array  # (S, n_l, 6)
     H: jax.Array  # (S, n_l, 6)
     row: jax.Array  # (m,)
     col: jax.Array  # (n,)
-    Rt: jax.Array  # (n_k, 3 S) [Pr; Vr; Ar]' stored once: A' y contracts over the samples, and a
-    # transpose inside the ADMM loop cost XLA:CPU a copy per iteration (a quarter of the QP's time)
+    Rt: jax.Array  # (n_k, 3 S) R' stored once: A' y contracts over the samples, and a transpose
+    # inside the ADMM loop cost XLA:CPU a copy per iteration (a quarter of the QP's time)
 
     @classmethod
     def from_rows(cls, Pr, Vr, Ar, G, H, row, col) -> "SplineJointOperator":
-        """The operator of the spline rows and per-sample joint maps (``Rt`` derived)."""
-        return cls(Pr, Vr, Ar, G, H, row, col, jnp.concatenate([Pr, Vr, Ar]).T)
+        """The operator of the spline rows (each (S, n_k)) and per-sample joint maps."""
+        R = jnp.concatenate([Pr, Vr, Ar])
+        return cls(R, G, H, row, col, R.T)
+
+    @property
+    def Pr(self) -> jax.Array:
+        """(S, n_k) position rows."""
+        return self.R[: self.G.shape[0]]
+
+    @property
+    def Vr(self) -> jax.Array:
+        """(S, n_k) velocity rows."""
+        S = self.G.shape[0]
+        return self.R[S : 2 * S]
+
+    @property
+    def Ar(self) -> jax.Array:
+        """(S, n_k) acceleration rows."""
+        return self.R[2 * self.G.shape[0] :]
 
     @property
     def shape(self) -> tuple[int, int]:
@@ -102,19 +117,24 @@ class SplineJointOperator(NamedTuple):
         S, n_l = self.G.shape[:2]
         return y[: 6 * S].reshape(S, 6), y[6 * S : (6 + n_l) * S].reshape(S, n_l), y[(6 + n_l) * S :].reshape(S, n_l)
 
+    # one stacked product with the spline rows and per-sample contractions
+    # with G, H (dot_generals batched over s): on CPU, batch 256, 2 to 3 times
+    # faster than three products and broadcast sums
+
     def mv(self, x):
         X = (self.col * x).reshape(-1, 6)
-        pos, vel, acc = self.Pr @ X, self.Vr @ X, self.Ar @ X
-        rv = jnp.sum(self.G * vel[:, None, :], axis=-1)
-        ra = jnp.sum(self.G * acc[:, None, :] + self.H * vel[:, None, :], axis=-1)
+        S = self.G.shape[0]
+        Y = self.R @ X  # (3 S, 6): the swing's position, velocity, acceleration at each sample
+        pos, vel, acc = Y[:S], Y[S : 2 * S], Y[2 * S :]
+        rv = jnp.einsum("slc,sc->sl", self.G, vel)
+        ra = jnp.einsum("slc,sc->sl", self.G, acc) + jnp.einsum("slc,sc->sl", self.H, vel)
         return self.row * jnp.concatenate([pos.reshape(-1), rv.reshape(-1), ra.reshape(-1)])
 
     def rmv(self, y):
         yp, yv, ya = self.split_rows(self.row * y)
-        g_vel = jnp.sum(self.G * yv[:, :, None] + self.H * ya[:, :, None], axis=1)  # (S, 6)
-        g_acc = jnp.sum(self.G * ya[:, :, None], axis=1)
-        S = yp.shape[0]  # Pr' yp + Vr' g_vel + Ar' g_acc:
-        X = self.Rt[:, :S] @ yp + self.Rt[:, S:2 * S] @ g_vel + self.Rt[:, 2 * S:] @ g_acc
+        g_vel = jnp.einsum("slc,sl->sc", self.G, yv) + jnp.einsum("slc,sl->sc", self.H, ya)  # (S, 6)
+        g_acc = jnp.einsum("slc,sl->sc", self.G, ya)
+        X = self.Rt @ jnp.concatenate([yp, g_vel, g_acc])  # Pr' yp + Vr' g_vel + Ar' g_acc
         return self.col * X.reshape(-1)
 
     def gram(self, w):
