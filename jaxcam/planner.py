@@ -73,8 +73,9 @@ def planner_model(robot, structured: bool = True) -> PlannerModel:
 
     ``structured``: solve with the task Jacobian's block structure (Powell's
     dogleg IK with Schur-complement Newton steps, J^-1 by blocks,
-    :mod:`jaxcam.solvers.block_inverse`), the faster for batches (timing
-    case, one core, batch 256: 131 plans/s against 117); False: LM on the
+    :mod:`jaxcam.solvers.block_inverse`), the faster for large vmaps (timing
+    case, one core, one vmap of 256: 131 plans/s against 117; level in
+    sub-batches of 32, 132 against 131, with no LAPACK call); False: LM on the
     normal equations and LAPACK's J^-1, the faster for one plan at a time
     (batch 1: 46 to 52 plans/s against 29 to 30: fewer, larger operations;
     the sweep's chunks of 16 also: 1.67 gaits/s against 1.49, and half the

@@ -99,13 +99,6 @@ class SwingQPResult(NamedTuple):
     qp: QPSolution
 
 
-def _rows_affine(R, W, interior):
-    """x(w) = C w + c for a spline row R (3 n_sw,): C (6, n_int 6), c (6,)."""
-    R_int, R_fix = R[interior], R[~interior]
-    W_fix = W[~interior]
-    return jnp.kron(R_int[None, :], jnp.eye(6, dtype=W.dtype)), R_fix @ W_fix
-
-
 def _sample_terms(data_i, W, knots, interior, sw_cols, legs):
     """Per-sample linear pieces (one waypoint)."""
     tau, Jinv, J_dot, A_l, A_l_dot, qd, qdd = data_i
@@ -145,27 +138,36 @@ def build_swing_qp(data: PhaseData, mid: PhaseData, W: jax.Array, W_default: jax
     per = {k: v[:n_p] for k, v in terms.items()}
     samples = {k: jnp.concatenate([v[1:n_p - 1], v[n_p:]]) for k, v in terms.items()}
 
-    def affine_at(tau):
-        P, V, A = swing.quintic_rows(tau, knots)
-        return _rows_affine(P, W, interior), _rows_affine(V, W, interior), _rows_affine(A, W, interior)
-
-    (CP, cP), (CV, cV), (CA, cA) = jax.vmap(affine_at)(data.tau)
+    # the swing's velocity and acceleration at the waypoints, x_dot = (v' kron I_6) w + c_v
+    # (w = vec of the interior knots X (n_k, 6)): v, a the interior spline rows (n_p, n_k),
+    # cV, cA (n_p, 6) the fixed knots' share
+    W_fix = W[~interior]
+    _, V_rows, A_rows = jax.vmap(lambda t: swing.quintic_rows(t, knots))(data.tau)
+    v, a = V_rows[:, interior], A_rows[:, interior]
+    cV, cA = V_rows[:, ~interior] @ W_fix, A_rows[:, ~interior] @ W_fix
+    n_k = v.shape[1]
 
     # --- cost (21) at the phase's waypoints --------------------------------
     B, Bd, M = per["B"], per["Bd"], per["M"]
     BM, BdM = B @ M, Bd @ M
     L_chi = data.cam - jnp.einsum("nij,nj->ni", B, per["s"])
     Ld_chi = data.cam_rate - jnp.einsum("nij,nj->ni", B, per["sd"]) - jnp.einsum("nij,nj->ni", Bd, per["s"])
-    F_L = BM @ CV
+    # F (n_p, 3, n_k 6): row i, column (k, c) = sum of (map)_ic (spline row)_k
+    kron_rows = lambda Mx, r: jnp.einsum("nic,nk->nikc", Mx, r).reshape(n_p, Mx.shape[1], 6 * n_k)  # noqa: E731
+    F_L = kron_rows(BM, v)
     f_L = jnp.einsum("nij,nj->ni", BM, cV) + L_chi - data.cam_ref
-    F_Ld = BM @ CA + BdM @ CV
+    F_Ld = kron_rows(BM, a) + kron_rows(BdM, v)
     f_Ld = (jnp.einsum("nij,nj->ni", BM, cA) + jnp.einsum("nij,nj->ni", B, per["edr"])
             + jnp.einsum("nij,nj->ni", BdM, cV) + Ld_chi - data.cam_rate_ref)
 
     def quad(F, f, Q):
         return jnp.einsum("nia,i,nib->ab", F, Q, F), jnp.einsum("nia,i,ni->a", F, Q, f)
 
-    terms = [quad(F_L, f_L, Q1), quad(F_Ld, f_Ld, Q2), quad(CV, cV, Q3), quad(CA, cA, Q4)]
+    def quad_kron(r, c, Q):
+        """quad of F = r' kron I_6 (the swing rates' own terms, Q3 and Q4): (r'r) kron diag(Q)."""
+        return jnp.kron(r.T @ r, jnp.diag(Q)), (r.T @ (c * Q)).reshape(-1)
+
+    terms = [quad(F_L, f_L, Q1), quad(F_Ld, f_Ld, Q2), quad_kron(v, cV, Q3), quad_kron(a, cA, Q4)]
     Pm = sum(t[0] for t in terms)
     qv = sum(t[1] for t in terms)
     nvar = Pm.shape[0]
@@ -176,7 +178,6 @@ def build_swing_qp(data: PhaseData, mid: PhaseData, W: jax.Array, W_default: jax
     # neighbouring waypoints' terms misses the curvature, 5 % of q_ddot_max)
     tau_s = jnp.concatenate([data.tau[1:-1], mid.tau])
     rows_s = jax.vmap(lambda t: swing.quintic_rows(t, knots))(tau_s)  # 3 x (n_s, 3 n_sw)
-    W_fix = W[~interior]
     cPs, cVs, cAs = (R[:, ~interior] @ W_fix for R in rows_s)  # (n_s, 6) the fixed knots' share
     G, H, Ms = samples["G"], samples["H"], samples["M"]
     GM, HM = G @ Ms, H @ Ms
