@@ -11,9 +11,12 @@ v = axis x (c_s - anchor) (rotational dof) or v = axis (translational), and
     A_G[:3, d] = m_s v,
     A_G[3:, d] = I_s axis [rotational only] + m_s (c_s - G) x v.
 
-Time derivatives (A_G_dot, J_dot) are exact forward-mode derivatives of these
-closed forms along q(t) (``jax.jvp`` with tangent ``qpos_derivative``), not
-finite differences and not autodiff through an integrator.
+Time derivatives (A_G_dot, J_dot) are these closed forms differentiated by
+hand along q(t) (:func:`task_jacobian_rates`: each body's spatial velocity,
+axis_dot = omega x axis, the anchors' and subtree CoMs' velocities, the
+composite inertias' rates); the tests check them against finite
+differences, MuJoCo's frame accelerations and the forward-mode derivative
+(``jax.jvp`` with tangent ``qpos_derivative``), which costs three times as much.
 """
 
 from __future__ import annotations
@@ -26,14 +29,17 @@ import numpy as np
 
 from jaxcam.kinematics import (
     Composite,
+    FrameRates,
     Frames,
     KinTree,
     body_jacobian,
     com_jacobian,
     composite_inertias,
+    composite_rates,
     dof_is_rotational,
     forward_kinematics,
-    qpos_derivative,
+    frame_jacobian_rate,
+    frame_rates,
     site_jacobian,
 )
 
@@ -53,6 +59,26 @@ def cmm_from_frames(tree: KinTree, fr: Frames, comp: Composite | None = None) ->
     return jnp.concatenate([lin.T, ang.T], axis=0)
 
 
+def cmm_rate_from_frames(tree: KinTree, fr: Frames, comp: Composite, rates: FrameRates,
+                         comp_rates: Composite) -> jax.Array:
+    """(6, nv) A_G_dot, :func:`cmm_from_frames` differentiated column by column
+    along the velocity of ``rates`` (``comp_rates`` = :func:`composite_rates`)."""
+    db = np.asarray(tree.dof_body, dtype=int)
+    ms = comp.mass[db]
+    cs = comp.com[db] - comp.total_com
+    cs_dot = comp_rates.com[db] - comp_rates.total_com
+    rot = dof_is_rotational(tree)[:, None]
+    lever = comp.com[db] - fr.dof_anchor  # c_s - anchor
+    lever_dot = comp_rates.com[db] - rates.dof_anchor
+    v = jnp.where(rot, jnp.cross(fr.dof_axis, lever), fr.dof_axis)
+    v_dot = jnp.where(rot, jnp.cross(rates.dof_axis, lever) + jnp.cross(fr.dof_axis, lever_dot), rates.dof_axis)
+    lin = ms[:, None] * v_dot
+    spin = jnp.einsum("dij,dj->di", comp_rates.inertia[db], fr.dof_axis) + jnp.einsum(
+        "dij,dj->di", comp.inertia[db], rates.dof_axis)
+    ang = ms[:, None] * (jnp.cross(cs_dot, v) + jnp.cross(cs, v_dot)) + jnp.where(rot, spin, 0.0)
+    return jnp.concatenate([lin.T, ang.T], axis=0)
+
+
 def centroidal_momentum_matrix(tree: KinTree, qpos: jax.Array) -> jax.Array:
     """(6, nv) A_G(qpos): rows [m x_dot; l_c] per unit qvel, about the CoM."""
     return cmm_from_frames(tree, forward_kinematics(tree, qpos))
@@ -62,8 +88,11 @@ def centroidal_momentum_matrix_and_rate(
     tree: KinTree, qpos: jax.Array, qvel: jax.Array
 ) -> tuple[jax.Array, jax.Array]:
     """(A_G, A_G_dot), both (6, nv), at state (qpos, qvel)."""
-    dq = qpos_derivative(tree, qpos, qvel)
-    return jax.jvp(lambda q: centroidal_momentum_matrix(tree, q), (qpos,), (dq,))
+    fr = forward_kinematics(tree, qpos)
+    comp = composite_inertias(tree, fr)
+    rates = frame_rates(tree, fr, qvel)
+    return cmm_from_frames(tree, fr, comp), cmm_rate_from_frames(tree, fr, comp, rates,
+                                                                 composite_rates(tree, fr, comp, rates))
 
 
 class TaskTerms(NamedTuple):
@@ -92,9 +121,14 @@ class TaskTerms(NamedTuple):
 def task_jacobians(tree: KinTree, qpos: jax.Array, sites: Sequence[int], base_body: int = 1):
     """(poses, Jacobians) of :class:`TaskTerms` without the time derivatives:
     ((com, site_xpos, site_xmat, base_xpos, base_xmat), (J_com, J_base, J_sites, A_G)).
-    Linearise it (``jax.linearize``) to get the derivatives along any q_dot."""
+    Linearise it (``jax.linearize``) to get the derivatives along any q_dot,
+    or see :func:`task_jacobian_rates`."""
     fr = forward_kinematics(tree, qpos)
-    comp = composite_inertias(tree, fr)
+    return task_jacobians_from_frames(tree, fr, composite_inertias(tree, fr), sites, base_body)
+
+
+def task_jacobians_from_frames(tree: KinTree, fr: Frames, comp: Composite, sites: Sequence[int], base_body: int = 1):
+    """:func:`task_jacobians` from placed frames and their composite inertias."""
     J_com = com_jacobian(tree, fr, comp)
     J_base = body_jacobian(tree, fr, base_body)
     J_sites = jnp.stack([site_jacobian(tree, fr, s) for s in sites])
@@ -104,13 +138,31 @@ def task_jacobians(tree: KinTree, qpos: jax.Array, sites: Sequence[int], base_bo
     return poses, (J_com, J_base, J_sites, A_G)
 
 
+def task_jacobian_rates(tree: KinTree, fr: Frames, comp: Composite, qvel: jax.Array, sites: Sequence[int],
+                        base_body: int = 1):
+    """(J_com_dot, J_base_dot, J_sites_dot, A_G_dot): the time derivatives of
+    :func:`task_jacobians` along qvel in closed form (:func:`frame_rates`,
+    :func:`composite_rates`), the same numbers as its JVP along
+    ``qpos_derivative(qvel)`` (tested) at about a third of the cost."""
+    rates = frame_rates(tree, fr, qvel)
+    comp_rates = composite_rates(tree, fr, comp, rates)
+    A_G_dot = cmm_rate_from_frames(tree, fr, comp, rates, comp_rates)
+    J_com_dot = A_G_dot[:3] / comp.mass[0]  # J_com = A_G's linear rows / M
+    J_base_dot = frame_jacobian_rate(tree, fr, rates, base_body, fr.xpos[base_body])
+    sb = np.asarray(tree.site_body, dtype=int)
+    J_sites_dot = jnp.stack([frame_jacobian_rate(tree, fr, rates, int(sb[s]), fr.site_xpos[s]) for s in sites])
+    return J_com_dot, J_base_dot, J_sites_dot, A_G_dot
+
+
 def task_terms(
     tree: KinTree, qpos: jax.Array, qvel: jax.Array, sites: Sequence[int], base_body: int = 1
 ) -> TaskTerms:
-    """Poses, task Jacobians, A_G and all their time derivatives in one pass.
+    """Poses, task Jacobians, A_G and all their time derivatives in one pass
+    (the derivatives in closed form, :func:`task_jacobian_rates`).
 
     ``sites`` and ``base_body`` are static indices (tuples of ints).
     """
-    dq = qpos_derivative(tree, qpos, qvel)
-    (poses, jacs), (_, djacs) = jax.jvp(lambda q: task_jacobians(tree, q, tuple(sites), base_body), (qpos,), (dq,))
-    return TaskTerms(*poses, *jacs, *djacs)
+    fr = forward_kinematics(tree, qpos)
+    comp = composite_inertias(tree, fr)
+    poses, jacs = task_jacobians_from_frames(tree, fr, comp, tuple(sites), base_body)
+    return TaskTerms(*poses, *jacs, *task_jacobian_rates(tree, fr, comp, qvel, tuple(sites), base_body))

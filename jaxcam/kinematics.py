@@ -395,6 +395,71 @@ def body_jacobian(tree: KinTree, fr: Frames, body: int) -> jax.Array:
     return frame_jacobian(tree, fr, body, fr.xpos[body])
 
 
+class FrameRates(NamedTuple):
+    """Time derivatives of :class:`Frames` along qvel (closed form).
+
+    omega (nbody, 3): world angular velocity of each body; v0 (nbody, 3): world
+    velocity of the point of body b at the world origin, so a point p fixed on
+    b moves at v0_b + omega_b x p (the body's spatial velocity, as MuJoCo's
+    cvel but at the world origin instead of the subtree CoM); dof_axis,
+    dof_anchor (nv, 3): d/dt of the motion subspaces.
+    """
+
+    omega: jax.Array
+    v0: jax.Array
+    dof_axis: jax.Array
+    dof_anchor: jax.Array
+
+
+def _free_translation_dofs(tree: KinTree) -> np.ndarray:
+    """(nv,) bool, static: the three translational dofs of a free joint (world axes, fixed)."""
+    out = np.zeros(tree.nv, dtype=bool)
+    for j, t in enumerate(tree.jnt_type):
+        if t == FREE:
+            out[tree.jnt_dofadr[j] : tree.jnt_dofadr[j] + 3] = True
+    return out
+
+
+def frame_rates(tree: KinTree, fr: Frames, qvel: jax.Array) -> FrameRates:
+    """:class:`FrameRates` at frames ``fr`` and velocity ``qvel``.
+
+    Each dof's unit rate gives its subtree the twist (axis, anchor x axis)
+    (rotational) or (0, axis) (translational) at the world origin; a body's
+    twist sums those of its chain. An axis turns with its body (a hinge's
+    axis with either side: omega_child - omega_parent is along it), so
+    axis_dot = omega_b x axis, except a free joint's world translations; an
+    anchor moves with its body: anchor_dot = v0_b + omega_b x anchor.
+    """
+    rot = dof_is_rotational(tree)[:, None]
+    w_cols = jnp.where(rot, fr.dof_axis, 0.0)
+    v_cols = jnp.where(rot, jnp.cross(fr.dof_anchor, fr.dof_axis), fr.dof_axis)
+    C = jnp.asarray(chain_mask(tree), qvel.dtype)
+    omega = C @ (w_cols * qvel[:, None])
+    v0 = C @ (v_cols * qvel[:, None])
+    db = np.asarray(tree.dof_body, dtype=int)
+    axis_dot = jnp.where(_free_translation_dofs(tree)[:, None], 0.0, jnp.cross(omega[db], fr.dof_axis))
+    anchor_dot = v0[db] + jnp.cross(omega[db], fr.dof_anchor)
+    return FrameRates(omega, v0, axis_dot, anchor_dot)
+
+
+def point_velocity(rates: FrameRates, body: int, point: jax.Array) -> jax.Array:
+    """(3,) world velocity of ``point`` (world coordinates) fixed on ``body``."""
+    return rates.v0[body] + jnp.cross(rates.omega[body], point)
+
+
+def frame_jacobian_rate(tree: KinTree, fr: Frames, rates: FrameRates, body: int, point: jax.Array) -> jax.Array:
+    """(6, nv) d/dt of :func:`frame_jacobian` (``point`` fixed on ``body``) along
+    the velocity of ``rates``: the derivative of lin = axis x (p - anchor)
+    and ang = axis column by column."""
+    rot = dof_is_rotational(tree)[:, None]
+    p_dot = point_velocity(rates, body, point)
+    lin = jnp.where(rot, jnp.cross(rates.dof_axis, point[None, :] - fr.dof_anchor)
+                    + jnp.cross(fr.dof_axis, p_dot[None, :] - rates.dof_anchor), rates.dof_axis)
+    ang = jnp.where(rot, rates.dof_axis, 0.0)
+    mask = jnp.asarray(chain_mask(tree)[body])[:, None]
+    return jnp.concatenate([(lin * mask).T, (ang * mask).T], axis=0)
+
+
 class Composite(NamedTuple):
     """Subtree (composite-body) mass, CoM and rotational inertia of every body."""
 
@@ -402,6 +467,11 @@ class Composite(NamedTuple):
     com: jax.Array  # (nbody, 3)  subtree CoM, world frame
     inertia: jax.Array  # (nbody, 3, 3) subtree inertia about its CoM, world-aligned
     total_com: jax.Array  # (3,) CoM of the whole tree (== com[0])
+
+
+def _body_inertias(tree: KinTree, fr: Frames) -> jax.Array:
+    """(nbody, 3, 3) each body's inertia about its own CoM in world axes: R diag(I) R'."""
+    return jnp.einsum("bij,bj,bkj->bik", fr.ximat, tree.body_inertia, fr.ximat)
 
 
 def composite_inertias(tree: KinTree, fr: Frames) -> Composite:
@@ -418,8 +488,7 @@ def composite_inertias(tree: KinTree, fr: Frames) -> Composite:
     first = S @ (m[:, None] * r)
     msafe = jnp.where(msub > 0, msub, 1.0)
     c_rel = first / msafe[:, None]
-    # body inertia in world axes about its own CoM: R diag(I) R^T
-    Ib = jnp.einsum("bij,bj,bkj->bik", fr.ximat, tree.body_inertia, fr.ximat)
+    Ib = _body_inertias(tree, fr)
     eye = jnp.eye(3, dtype=r.dtype)
     rr = jnp.einsum("bi,bi->b", r, r)
     J2 = Ib + m[:, None, None] * (rr[:, None, None] * eye - jnp.einsum("bi,bj->bij", r, r))
@@ -427,6 +496,42 @@ def composite_inertias(tree: KinTree, fr: Frames) -> Composite:
     cc = jnp.einsum("bi,bi->b", c_rel, c_rel)
     Isub = Jsub - msub[:, None, None] * (cc[:, None, None] * eye - jnp.einsum("bi,bj->bij", c_rel, c_rel))
     return Composite(msub, c_rel + G, Isub, G)
+
+
+def composite_rates(tree: KinTree, fr: Frames, comp: Composite, rates: FrameRates) -> Composite:
+    """d/dt of :func:`composite_inertias` along the velocity of ``rates``
+    (mass field: zeros). Term by term: r_b = x_b - G moves at the body CoM's
+    velocity less G's; R I R' at omega x (R I R') - (R I R') omega x; the
+    parallel-axis terms m (|r|^2 1 - r r') by the product rule."""
+    S = jnp.asarray(subtree_mask(tree), fr.xipos.dtype)
+    m = tree.body_mass
+    msub = comp.mass
+    v_i = rates.v0 + jnp.cross(rates.omega, fr.xipos)  # body CoM velocities
+    G_dot = (m @ v_i) / msub[0]
+    r = fr.xipos - comp.total_com
+    r_dot = v_i - G_dot
+    msafe = jnp.where(msub > 0, msub, 1.0)
+    c_rel = comp.com - comp.total_com
+    c_dot = (S @ (m[:, None] * r_dot)) / msafe[:, None]
+    Ib = _body_inertias(tree, fr)
+    KI = jnp.einsum("bij,bjk->bik", _skew(rates.omega), Ib)
+    eye = jnp.eye(3, dtype=r.dtype)
+
+    def parallel_axis_rate(x, x_dot):
+        xx = jnp.einsum("bi,bj->bij", x_dot, x)
+        return 2.0 * jnp.einsum("bi,bi->b", x, x_dot)[:, None, None] * eye - xx - jnp.swapaxes(xx, 1, 2)
+
+    J2_dot = KI + jnp.swapaxes(KI, 1, 2) + m[:, None, None] * parallel_axis_rate(r, r_dot)
+    I_dot = jnp.einsum("ij,jkl->ikl", S, J2_dot) - msub[:, None, None] * parallel_axis_rate(c_rel, c_dot)
+    return Composite(jnp.zeros_like(msub), c_dot + G_dot, I_dot, G_dot)
+
+
+def _skew(w: jax.Array) -> jax.Array:
+    """(..., 3, 3) [w]x: [w]x v = w x v."""
+    z = jnp.zeros_like(w[..., 0])
+    return jnp.stack([jnp.stack([z, -w[..., 2], w[..., 1]], -1),
+                      jnp.stack([w[..., 2], z, -w[..., 0]], -1),
+                      jnp.stack([-w[..., 1], w[..., 0], z], -1)], -2)
 
 
 def center_of_mass(tree: KinTree, fr: Frames) -> jax.Array:

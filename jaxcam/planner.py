@@ -23,7 +23,7 @@ import numpy as np
 
 from jaxcam import dcm, gait, kinematics as kin, swing
 from jaxcam.rotations import euler_angular, euler_rotation, rz as _rz
-from jaxcam.centroidal import task_jacobians
+from jaxcam.centroidal import task_jacobian_rates, task_jacobians_from_frames
 from jaxcam import swing_qp
 from jaxcam.solvers import ADMMSettings, QPSolution, Status, ik
 from jaxcam.solvers.block_inverse import BlockPattern, block_inverse
@@ -207,17 +207,19 @@ def rates_and_cmm(model: PlannerModel, tp: TaskPoint, res: ik.IKResult) -> Waypo
     """The second half of computeIKwithCMM (eq. 17) at the IK solution res.q:
     q_dot, q_ddot from the square task Jacobian, and A_l, A_l_dot, J, J_dot.
 
-    One linearisation of the task terms at q gives J and A_l (its primal) and,
-    applied to q_dot = J^-1 x_dot_task, their time derivatives J_dot, A_l_dot
-    (:func:`jaxcam.centroidal.task_terms` in two halves); J^-1 is formed once
-    and serves both rates and the swing QP."""
+    The frames at q give J and A_l and, with q_dot = J^-1 x_dot_task, their
+    time derivatives J_dot, A_l_dot in closed form
+    (:func:`jaxcam.centroidal.task_terms` in two halves; a third of the cost
+    of linearising them); J^-1 is formed once and serves both rates and the
+    swing QP."""
     tree, spec, q = model.tree, model.spec, res.q
-    (_, jacs), lin = jax.linearize(lambda qq: task_jacobians(tree, qq, spec.sole_sites, spec.base_body), q)
-    J_com, J_base, J_sites, A_G = jacs
+    fr = kin.forward_kinematics(tree, q)
+    comp = kin.composite_inertias(tree, fr)
+    _, (J_com, J_base, J_sites, A_G) = task_jacobians_from_frames(tree, fr, comp, spec.sole_sites, spec.base_body)
     J = _task_jacobian(model, J_com, J_base, J_sites)
     J_inv = block_inverse(model.blocks, J)
     qd = J_inv @ tp.xd  # J square (18 + n_f rows): J# = J^-1
-    _, (J_com_d, J_base_d, J_sites_d, A_G_dot) = lin(kin.qpos_derivative(tree, q, qd))
+    J_com_d, J_base_d, J_sites_d, A_G_dot = task_jacobian_rates(tree, fr, comp, qd, spec.sole_sites, spec.base_body)
     J_dot = _task_jacobian(model, J_com_d, J_base_d, J_sites_d, rate=True)
     qdd = J_inv @ (tp.xdd - J_dot @ qd)
     A_l, A_l_dot = A_G[3:], A_G_dot[3:]

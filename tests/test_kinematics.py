@@ -214,3 +214,25 @@ def test_translated_robot_keeps_precision(talos):
     _, d = _mj(talos, q, v)
     A = np.asarray(C.centroidal_momentum_matrix(talos.kin, jnp.asarray(q)))
     np.testing.assert_allclose(A[3:] @ v, d.subtree_angmom[1], atol=1e-8)
+
+
+def test_closed_form_rates_equal_the_forward_mode_derivative(robot):
+    """task_terms' hand-derived J_dot and A_G_dot against jax.jvp of the
+    Jacobians along qpos_derivative(qvel), at random states (free base tilted)."""
+    rng = np.random.default_rng(11)
+    sites = (robot.site_id("left_sole"), robot.site_id("right_sole"))
+
+    def by_jvp(q, v):
+        dq = K.qpos_derivative(robot.kin, q, v)
+        return jax.jvp(lambda x: C.task_jacobians(robot.kin, x, sites), (q,), (dq,))[1][1]
+
+    closed = jax.jit(lambda q, v: C.task_terms(robot.kin, q, v, sites))
+    ref = jax.jit(by_jvp)
+    for _ in range(3):
+        q, v = (jnp.asarray(a) for a in random_state(robot, rng))
+        T = closed(q, v)
+        for name, want in zip(("J_com_dot", "J_base_dot", "J_sites_dot", "A_G_dot"), ref(q, v)):
+            got = np.asarray(getattr(T, name))
+            np.testing.assert_allclose(got, want, rtol=0, atol=1e-10 * max(1.0, np.abs(want).max()), err_msg=name)
+        A, A_dot = C.centroidal_momentum_matrix_and_rate(robot.kin, q, v)
+        np.testing.assert_allclose(A_dot, T.A_G_dot, rtol=0, atol=1e-12)
