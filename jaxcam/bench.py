@@ -172,8 +172,10 @@ def bench_planner(robot, st: gait.GaitStructure, p: gait.GaitParams, batch: int 
     shift = lambda a, first: jnp.concatenate([jnp.broadcast_to(first, a[:, :1].shape), a[:, :-1]], axis=1)  # noqa: E731
     zero = jnp.zeros(model.tree.nv)
     t = samples[3]
-    q_warm = jax.jit(jax.vmap(jax.vmap(lambda q, qd, qdd, dt: planner.predict_configuration(model, q, qd, qdd, dt))))(
-        shift(dyn0.q, model.q_nominal), shift(dyn0.qd, zero), shift(dyn0.qdd, zero), t - shift(t, t[:, :1]))
+    dt = t - shift(t, t[:, :1])
+    jerk = jax.vmap(jax.vmap(planner.joint_jerk))(dyn0.qdd, shift(dyn0.qdd, zero), dt)  # after each sample
+    q_warm = jax.jit(jax.vmap(jax.vmap(lambda *a: planner.predict_configuration(model, *a))))(
+        shift(dyn0.q, model.q_nominal), shift(dyn0.qd, zero), shift(dyn0.qdd, zero), dt, shift(jerk, zero))
     # one flat vmap over (batch x samples): a nested vmap of the task terms hit an XLA
     # algebraic-simplifier RET_CHECK at batch 256 (jaxlib 0.10.2)
     def flat(tree):

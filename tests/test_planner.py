@@ -86,8 +86,8 @@ def test_cam_rate_is_the_time_derivative_of_the_cam(plans):
 
 def test_predicted_warm_start_changes_where_the_ik_starts_not_where_it_ends(plans):
     """dynamics_along starts each IK from the previous sample advanced by its
-    q_dot and q_ddot; started from the previous configuration alone, the same
-    IK ends at the same solution, in more iterations."""
+    q_dot, q_ddot and the jerk of the last two; started from the previous
+    configuration alone, the same IK ends at the same solution, in more iterations."""
     model, p, _, (cam, _) = plans
     pl = cam.plan
 
