@@ -12,7 +12,8 @@ Workers are spawned, never forked (JAX's runtime is not fork-safe), and each
 pins itself to one core (``os.sched_setaffinity``) before JAX starts, so its
 XLA thread pool stays on that core. Work is handed out as picklable
 top-level functions; a worker keeps its module state (compiled executables)
-from one task to the next.
+from one task to the next. A worker ends with its parent (Linux
+PR_SET_PDEATHSIG), so a killed bench or sweep leaves none computing on.
 """
 
 from __future__ import annotations
@@ -37,8 +38,25 @@ def resolve_workers(workers: int | None) -> int:
     return int(workers)
 
 
+_PR_SET_PDEATHSIG = 1  # linux/prctl.h
+
+
+def _die_with_parent() -> None:
+    """Ask Linux to send this process SIGTERM when its parent dies: a killed
+    bench or sweep (SIGKILL, or SIGTERM to the parent alone) then leaves no
+    worker computing on. Elsewhere a no-op."""
+    try:
+        import ctypes
+        import signal
+
+        ctypes.CDLL(None, use_errno=True).prctl(_PR_SET_PDEATHSIG, int(signal.SIGTERM), 0, 0, 0)
+    except (OSError, AttributeError):
+        pass
+
+
 def _pin(cores: "mp.Queue") -> None:
-    """Worker initializer: take one core and stay on it."""
+    """Worker initializer: take one core and stay on it; end with the parent."""
+    _die_with_parent()
     os.sched_setaffinity(0, {cores.get()})
 
 

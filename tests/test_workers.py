@@ -63,3 +63,58 @@ def test_bench_sub_batches_plan_as_one_vmap(talos):
         from jaxcam.bench import bench_planner
 
         bench_planner(talos, st, p, batch=2, chunk=0)
+
+
+def _sleep_forever(flag):
+    """A task that marks that it runs, then outlives any test."""
+    import pathlib
+    import time
+
+    pathlib.Path(flag).write_text(str(os.getpid()))
+    time.sleep(600)
+
+
+def test_workers_end_with_a_killed_parent(tmp_path):
+    """A parent killed by SIGKILL (no cleanup runs) leaves no worker running on."""
+    import signal
+    import subprocess
+    import sys
+    import textwrap
+    import time
+
+    script = tmp_path / "parent.py"
+    flags = [tmp_path / f"running{i}" for i in range(2)]
+    script.write_text(textwrap.dedent(f"""
+        import sys
+        sys.path.insert(0, {os.path.dirname(__file__)!r})
+        from jaxcam import workers
+        from test_workers import _sleep_forever
+
+        if __name__ == "__main__":
+            with workers.worker_pool(2) as pool:
+                futures = [pool.submit(_sleep_forever, f) for f in {[str(f) for f in flags]!r}]
+                futures[0].result()
+    """))
+    parent = subprocess.Popen([sys.executable, str(script)])
+    deadline = time.time() + 60
+    while not all(f.exists() and f.read_text() for f in flags) and time.time() < deadline:
+        time.sleep(0.1)
+    pids = [int(f.read_text()) for f in flags]  # both tasks run, in two workers
+    assert len(set(pids)) == 2
+    parent.send_signal(signal.SIGKILL)
+    parent.wait()
+    deadline = time.time() + 20
+    alive = pids
+    while alive and time.time() < deadline:
+        time.sleep(0.2)
+        alive = [p for p in pids if _running(p)]
+    for p in alive:
+        os.kill(p, signal.SIGKILL)
+    assert not alive, f"workers {alive} outlived their parent"
+
+
+def _running(pid):
+    try:
+        return open(f"/proc/{pid}/stat").read().split(") ")[1][0] != "Z"
+    except OSError:
+        return False
