@@ -27,7 +27,7 @@ import jax.numpy as jnp
 import mujoco
 import numpy as np
 
-from jaxcam.rotations import quat_integrate, quat_mul, quat_to_mat
+from jaxcam.rotations import quat_integrate, quat_mul, quat_to_mat, skew
 
 FREE, BALL, SLIDE, HINGE = (
     int(mujoco.mjtJoint.mjJNT_FREE),
@@ -514,7 +514,7 @@ def composite_rates(tree: KinTree, fr: Frames, comp: Composite, rates: FrameRate
     c_rel = comp.com - comp.total_com
     c_dot = (S @ (m[:, None] * r_dot)) / msafe[:, None]
     Ib = _body_inertias(tree, fr)
-    KI = jnp.einsum("bij,bjk->bik", _skew(rates.omega), Ib)
+    KI = jnp.einsum("bij,bjk->bik", jax.vmap(skew)(rates.omega), Ib)
     eye = jnp.eye(3, dtype=r.dtype)
 
     def parallel_axis_rate(x, x_dot):
@@ -524,14 +524,6 @@ def composite_rates(tree: KinTree, fr: Frames, comp: Composite, rates: FrameRate
     J2_dot = KI + jnp.swapaxes(KI, 1, 2) + m[:, None, None] * parallel_axis_rate(r, r_dot)
     I_dot = jnp.einsum("ij,jkl->ikl", S, J2_dot) - msub[:, None, None] * parallel_axis_rate(c_rel, c_dot)
     return Composite(jnp.zeros_like(msub), c_dot + G_dot, I_dot, G_dot)
-
-
-def _skew(w: jax.Array) -> jax.Array:
-    """(..., 3, 3) [w]x: [w]x v = w x v."""
-    z = jnp.zeros_like(w[..., 0])
-    return jnp.stack([jnp.stack([z, -w[..., 2], w[..., 1]], -1),
-                      jnp.stack([w[..., 2], z, -w[..., 0]], -1),
-                      jnp.stack([-w[..., 1], w[..., 0], z], -1)], -2)
 
 
 def center_of_mass(tree: KinTree, fr: Frames) -> jax.Array:
