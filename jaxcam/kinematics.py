@@ -258,6 +258,22 @@ def _fk_plan(body_parent, body_jnt, jnt_type, jnt_qposadr):
     return pos_in_order, levels, bj, jt, qadr, free_bodies
 
 
+def mat_vec(A: jax.Array, x: jax.Array) -> jax.Array:
+    """(..., n, k) @ (..., k) -> (..., n) as an elementwise product and a sum.
+
+    Small products in kinematics are written this way rather than as einsums:
+    under vmap, a dot_general of a batched operand with a model constant gets
+    a layout with the batch inside, which XLA:CPU builds with a transposing
+    copy (with the barrier in :func:`forward_kinematics`, FK of the planner's
+    Talos at batch 32: 59 -> 30 us, one core)."""
+    return jnp.sum(A * x[..., None, :], axis=-1)
+
+
+def mat_mat(A: jax.Array, B: jax.Array) -> jax.Array:
+    """(..., n, k) @ (..., k, m) -> (..., n, m), elementwise (see :func:`mat_vec`)."""
+    return jnp.sum(A[..., :, :, None] * B[..., None, :, :], axis=-2)
+
+
 def forward_kinematics(tree: KinTree, qpos: jax.Array) -> Frames:
     """mj_kinematics in JAX.
 
@@ -288,16 +304,19 @@ def forward_kinematics(tree: KinTree, qpos: jax.Array) -> Frames:
         ],
         axis=-2,
     )
-    K2 = jnp.einsum("bij,bjk->bik", K, K)
-    s = jnp.where(hinge, jnp.sin(theta), 0.0)[:, None, None]
-    c1 = jnp.where(hinge, 1.0 - jnp.cos(theta), 0.0)[:, None, None]
-    Rj = jnp.eye(3, dtype=dt) + s * K + c1 * K2
-    R_loc = jnp.einsum("bij,bjk->bik", tree.body_rot, Rj)
-    x_loc = (
-        tree.body_pos
-        + jnp.einsum("bij,bj->bi", tree.body_rot, jpos_l + jnp.where(slide[:, None], axis_l * theta[:, None], 0.0))
-        - jnp.einsum("bij,bj->bi", R_loc, jpos_l)
-    )
+    K2 = mat_mat(K, K)
+    # R_loc = body_rot Rj = body_rot + s (body_rot K) + c1 (body_rot K^2): the
+    # products with the model's constants are formed once, so the q-dependent
+    # part is elementwise (a vmapped product of a constant with a batched
+    # matrix costs XLA:CPU a transposed layout and a copy)
+    BK, BK2 = mat_mat(tree.body_rot, K), mat_mat(tree.body_rot, K2)
+    s = jnp.where(hinge, jnp.sin(theta), 0.0)
+    c1 = jnp.where(hinge, 1.0 - jnp.cos(theta), 0.0)
+    R_loc = tree.body_rot + s[:, None, None] * BK + c1[:, None, None] * BK2
+    # x_loc = body_pos + body_rot (jpos + slide axis theta) - R_loc jpos
+    slide_t = jnp.where(slide, theta, 0.0)[:, None]
+    x_loc = (tree.body_pos + slide_t * mat_vec(tree.body_rot, axis_l)
+             - s[:, None] * mat_vec(BK, jpos_l) - c1[:, None] * mat_vec(BK2, jpos_l))
     for b in free_bodies:  # children of the world: the local pose is the world pose
         qa = tree.jnt_qposadr[bj[b]]
         quat = qpos[qa + 3 : qa + 7]
@@ -309,18 +328,22 @@ def forward_kinematics(tree: KinTree, qpos: jax.Array) -> Frames:
     for bodies, parents in levels:
         Rall, xall = jnp.concatenate(Rw), jnp.concatenate(xw)
         Rp, xp = Rall[parents], xall[parents]
-        Rw.append(jnp.einsum("bij,bjk->bik", Rp, R_loc[bodies]))
-        xw.append(xp + jnp.einsum("bij,bj->bi", Rp, x_loc[bodies]))
+        # each level materialised (a barrier): otherwise XLA:CPU fuses the
+        # chain of levels into its consumers and recomputes every parent
+        # product per output element
+        R_new, x_new = jax.lax.optimization_barrier((mat_mat(Rp, R_loc[bodies]), xp + mat_vec(Rp, x_loc[bodies])))
+        Rw.append(R_new)
+        xw.append(x_new)
     xmat = jnp.concatenate(Rw)[pos_in_order]
     xpos = jnp.concatenate(xw)[pos_in_order]
     # motion subspaces of each dof
     dof_axis, dof_anchor = _dof_subspaces(tree, xpos, xmat)
-    xipos = xpos + jnp.einsum("bij,bj->bi", xmat, tree.body_ipos)
-    ximat = jnp.einsum("bij,bjk->bik", xmat, tree.body_irot)
+    xipos = xpos + mat_vec(xmat, tree.body_ipos)
+    ximat = mat_mat(xmat, tree.body_irot)
     sb = np.asarray(tree.site_body, dtype=int)
     if len(sb):
-        site_xpos = xpos[sb] + jnp.einsum("sij,sj->si", xmat[sb], tree.site_pos)
-        site_xmat = jnp.einsum("sij,sjk->sik", xmat[sb], tree.site_rot)
+        site_xpos = xpos[sb] + mat_vec(xmat[sb], tree.site_pos)
+        site_xmat = mat_mat(xmat[sb], tree.site_rot)
     else:
         site_xpos = jnp.zeros((0, 3), dt)
         site_xmat = jnp.zeros((0, 3, 3), dt)
@@ -350,8 +373,8 @@ def _dof_subspaces(tree: KinTree, xpos, xmat):
     db = np.asarray(tree.dof_body, dtype=int)
     jt = np.asarray(tree.jnt_type)[dof_jnt]
     R = xmat[db]
-    hinge_axis = jnp.einsum("dij,dj->di", R, tree.jnt_axis[dof_jnt])
-    anchor = xpos[db] + jnp.einsum("dij,dj->di", R, tree.jnt_pos[dof_jnt])
+    hinge_axis = mat_vec(R, tree.jnt_axis[dof_jnt])
+    anchor = xpos[db] + mat_vec(R, tree.jnt_pos[dof_jnt])
     eye = jnp.eye(3, dtype=xpos.dtype)
     free_lin = eye[np.minimum(dof_k, 2)]
     free_rot = jnp.swapaxes(R, -1, -2)[np.arange(tree.nv), np.clip(dof_k - 3, 0, 2)]
