@@ -9,7 +9,7 @@ from jaxcam import kinematics as kin
 from jaxcam import planner
 from jaxcam.rotations import axis_angle_to_mat
 from jaxcam.solvers import ik
-from jaxcam.solvers.block_inverse import BlockPattern, block_inverse, block_solve, check_pattern, small_inverse
+from jaxcam.solvers.block_inverse import BlockPattern, block_inverse, block_solve, check_pattern, small_inverse, take
 
 
 def _random_q(robot_q, nq, rng, spread=0.3):
@@ -79,6 +79,18 @@ def test_small_inverse_pivots_and_flags_singular_matrices():
     dep = rng.normal(size=(6, 6))
     dep[3] = dep[0] + 2.0 * dep[1]
     assert np.max(np.abs(np.asarray(f(jnp.asarray(dep))))) > 1e12
+
+
+def test_take_by_slices_equals_indexing():
+    """take(x, idx, axis) is x[idx] along the axis for any static index array
+    (contiguous runs, single entries, reversals, repeats)."""
+    rng = np.random.default_rng(3)
+    x = jnp.asarray(rng.normal(size=(7, 9)))
+    for idx in (np.arange(7), np.array([3, 4, 5, 0, 1, 2, 6]), rng.permutation(7), np.array([6, 5, 4]),
+                np.array([2, 2, 3]), np.array([4])):
+        assert np.array_equal(np.asarray(take(x, idx, 0)), np.asarray(x)[idx])
+    for idx in (rng.permutation(9), np.array([8, 0, 1, 2])):
+        assert np.array_equal(np.asarray(take(x, idx, 1)), np.asarray(x)[:, idx])
 
 
 def test_pattern_is_found_from_the_chains_and_refused_when_it_does_not_fit(reduced_talos, talos):

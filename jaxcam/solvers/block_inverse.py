@@ -66,6 +66,20 @@ SMALL = 8
 """Largest size :func:`small_inverse` handles; above it, LAPACK."""
 
 
+def take(x: jax.Array, idx, axis: int = 0) -> jax.Array:
+    """x[idx] along ``axis`` for a static index array, as a concatenation of
+    the slices of its contiguous runs: XLA:CPU copies a slice at memory
+    speed, where a vmapped gather with the same indices gets a transposed
+    layout (the task Jacobian's permutations, the planner's Talos, batch 32:
+    28 us of the 467 us of :func:`jaxcam.planner.rates_and_cmm`, which
+    falls to 444)."""
+    idx = np.asarray(idx, dtype=int)
+    cuts = np.flatnonzero(np.diff(idx) != 1) + 1
+    runs = np.split(idx, cuts)
+    parts = [jax.lax.slice_in_dim(x, int(r[0]), int(r[-1]) + 1, axis=axis) for r in runs]
+    return parts[0] if len(parts) == 1 else jnp.concatenate(parts, axis=axis)
+
+
 def small_inverse(M: jax.Array) -> jax.Array:
     """M^-1 (n, n) by Gauss-Jordan elimination with partial pivoting, unrolled
     over the n pivots in elementwise operations (no LAPACK call). An exactly
@@ -106,7 +120,7 @@ def block_inverse(pattern: BlockPattern | None, J: jax.Array) -> jax.Array:
     if pattern is None:
         return jnp.linalg.inv(J)
     rows, cols = pattern.row_order, pattern.col_order
-    spans, D_inv, DiC, E, S_inv = _schur(pattern, J[rows][:, cols])
+    spans, D_inv, DiC, E, S_inv = _schur(pattern, take(take(J, rows, 0), cols, 1))
     EDi = jnp.concatenate([E[:, a:c] @ Di for Di, (a, c) in zip(D_inv, spans)], axis=1)  # E D^-1
     top_right = -DiC @ S_inv
     top_left = -top_right @ EDi
@@ -114,7 +128,7 @@ def block_inverse(pattern: BlockPattern | None, J: jax.Array) -> jax.Array:
         top_left = top_left.at[a:c, a:c].add(Di)
     Xp = jnp.block([[top_left, top_right], [-S_inv @ EDi, S_inv]])  # (J_p)^-1: rows = cols of J, permuted
     inv_r, inv_c = np.argsort(rows), np.argsort(cols)
-    return Xp[inv_c][:, inv_r]
+    return take(take(Xp, inv_c, 0), inv_r, 1)
 
 
 def block_solve(pattern: BlockPattern | None, J: jax.Array, b: jax.Array) -> jax.Array:
@@ -123,10 +137,10 @@ def block_solve(pattern: BlockPattern | None, J: jax.Array, b: jax.Array) -> jax
     if pattern is None:
         return jnp.linalg.solve(J, b)
     rows, cols = pattern.row_order, pattern.col_order
-    bp = b[rows]
-    spans, D_inv, DiC, E, S_inv = _schur(pattern, J[rows][:, cols])
+    bp = take(b, rows)
+    spans, D_inv, DiC, E, S_inv = _schur(pattern, take(take(J, rows, 0), cols, 1))
     nd = spans[-1][1]
     Dib = jnp.concatenate([Di @ bp[a:c] for Di, (a, c) in zip(D_inv, spans)])
     v = S_inv @ (bp[nd:] - E @ Dib)
     u = Dib - DiC @ v
-    return jnp.concatenate([u, v])[np.argsort(cols)]
+    return take(jnp.concatenate([u, v]), np.argsort(cols))
