@@ -14,7 +14,8 @@ Algorithm-1 iteration on the first sub-batch, jitted alone, at the samples of on
 DCM (eqs. 9-12); "dynamics", computeIKwithCMM along them (the loop's scan,
 eq. 17); its two halves alone, "ik" (each sample from the warm start the
 scan gave it) and "cmm" (J, J^-1, the joint rates, A_l and the time
-derivatives at the IK solutions); and the swing QPs (build and ADMM).
+derivatives at the IK solutions), each sample by sample over the sub-batch
+as in the scan; and the swing QPs (build and ADMM).
 """
 
 from __future__ import annotations
@@ -176,19 +177,22 @@ def bench_planner(robot, st: gait.GaitStructure, p: gait.GaitParams, batch: int 
     jerk = jax.vmap(jax.vmap(planner.joint_jerk))(dyn0.qdd, shift(dyn0.qdd, zero), dt)  # after each sample
     q_warm = jax.jit(jax.vmap(jax.vmap(lambda *a: planner.predict_configuration(model, *a))))(
         shift(dyn0.q, model.q_nominal), shift(dyn0.qd, zero), shift(dyn0.qdd, zero), dt, shift(jerk, zero))
-    # one flat vmap over (batch x samples): a nested vmap of the task terms hit an XLA
-    # algebraic-simplifier RET_CHECK at batch 256 (jaxlib 0.10.2)
-    def flat(tree):
-        return jax.tree_util.tree_map(lambda a: a.reshape((a.shape[0] * a.shape[1],) + a.shape[2:]), tree)
+    # timed as the scan runs them: sample by sample (jax.lax.map), each a vmap
+    # over the sub-batch, so a solver's while loop runs as long as the slowest
+    # plan at that sample (one flat vmap over batch x samples would run every
+    # sample as long as the slowest of all, and spill the caches)
+    def by_sample(tree):
+        return jax.tree_util.tree_map(lambda a: jnp.swapaxes(a, 0, 1), tree)
 
     def stage_ik(tps, q_warm):
         solve = lambda tp, q0: ik.whole_body_ik(model.tree, model.spec, q0, tp.targets, blocks=model.blocks)  # noqa: E731
-        return jax.vmap(solve)(flat(tps), flat(q_warm))
+        return jax.lax.map(lambda a: jax.vmap(solve)(*a), (by_sample(tps), by_sample(q_warm)))
 
     res0 = jax.jit(stage_ik)(tps, q_warm)
 
     def stage_cmm(tps, res):  # J, J^-1, rates, A_l, A_l_dot and J_dot at the IK solutions
-        return jax.vmap(lambda tp, r: planner.rates_and_cmm(model, tp, r).cam_rate)(flat(tps), res)
+        one = lambda tp, r: planner.rates_and_cmm(model, tp, r).cam_rate  # noqa: E731
+        return jax.lax.map(lambda a: jax.vmap(one)(*a), (by_sample(tps), res))
 
     def stage_qp(pb, plan, dyn, W):
         L, Ld = gait.cam_waypoints(st)
