@@ -191,6 +191,7 @@ def bench_planner(robot, st: gait.GaitStructure, p: gait.GaitParams, batch: int 
     res0 = jax.jit(stage_ik)(tps, q_warm)
 
     def stage_cmm(tps, res):  # J, J^-1, rates, A_l, A_l_dot and J_dot at the IK solutions
+        # res comes from stage_ik's lax.map, already (samples, batch, ...)
         one = lambda tp, r: planner.rates_and_cmm(model, tp, r).cam_rate  # noqa: E731
         return jax.lax.map(lambda a: jax.vmap(one)(*a), (by_sample(tps), res))
 

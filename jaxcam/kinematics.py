@@ -261,7 +261,9 @@ def _fk_plan(body_parent, body_jnt, jnt_type, jnt_qposadr):
 def mat_vec(A: jax.Array, x: jax.Array) -> jax.Array:
     """(..., n, k) @ (..., k) -> (..., n) as an elementwise product and a sum.
 
-    Small products in kinematics are written this way rather than as einsums:
+    The small products of forward kinematics (the tree levels, the dof
+    subspaces, the sites) are written this way rather than as einsums (the
+    composite inertias keep theirs: as broadcast sums they were slower):
     under vmap, a dot_general of a batched operand with a model constant gets
     a layout with the batch inside, which XLA:CPU builds with a transposing
     copy (with the barrier in :func:`forward_kinematics`, FK of the planner's
