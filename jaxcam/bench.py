@@ -10,7 +10,8 @@ keeps this work on one thread), after the single-process run of the whole
 batch, the baseline of the same run. Each process vmaps sub-batches of
 ``chunk`` plans (:data:`CHUNK`). The stage breakdown times each stage of one
 Algorithm-1 iteration on the first sub-batch, jitted alone, at the samples of one iteration
-(the waypoints, and with the swing QP the single-support midpoints too):
+(the waypoints, and with the swing QP the single-support midpoints too,
+unless ``midpoints`` is False):
 DCM (eqs. 9-12); "dynamics", computeIKwithCMM along them (the loop's scan,
 eq. 17); its two halves alone, "ik" (each sample from the warm start the
 scan gave it) and "cmm" (J, J^-1, the joint rates, A_l and the time
@@ -73,13 +74,14 @@ batch spills the caches (timing case, one core, batch 256: 108 plans/s in
 one vmap, 130 to 132 in sub-batches of 16, 32 or 64)."""
 
 
-def _plans_fn(model: planner.PlannerModel, st: gait.GaitStructure, method: str, max_iter: int, chunk: int = CHUNK):
+def _plans_fn(model: planner.PlannerModel, st: gait.GaitStructure, method: str, max_iter: int, chunk: int = CHUNK,
+              midpoints: bool = True):
     """The benchmarked function: Algorithm 1 with exactly max_iter iterations,
     vmapped over sub-batches of ``chunk`` plans."""
     s = planner.PlannerSettings(tol=0.0)  # run exactly max_iter iterations
 
     def one(q):
-        res = planner.plan_cam(model, q, st, method=method, settings=s, max_iter=max_iter)
+        res = planner.plan_cam(model, q, st, method=method, settings=s, max_iter=max_iter, midpoints=midpoints)
         return res.delta_e_xy, res.W, res.qp_status
 
     def plans(pb):
@@ -88,10 +90,11 @@ def _plans_fn(model: planner.PlannerModel, st: gait.GaitStructure, method: str, 
     return plans
 
 
-def _worker_times(robot, st, pb, method, max_iter, repeats, barrier, chunk):
+def _worker_times(robot, st, pb, method, max_iter, repeats, barrier, chunk, midpoints):
     """In a worker process: compile its share of the batch, then ``repeats``
     timed calls, each started at the barrier with the other workers."""
-    compiled = jax.jit(_plans_fn(planner.planner_model(robot, structured=True), st, method, max_iter, chunk))
+    compiled = jax.jit(_plans_fn(planner.planner_model(robot, structured=True), st, method, max_iter, chunk,
+                                 midpoints))
     t0 = time.perf_counter()
     compiled = compiled.lower(pb).compile()
     compile_s = time.perf_counter() - t0
@@ -105,7 +108,7 @@ def _worker_times(robot, st, pb, method, max_iter, repeats, barrier, chunk):
     return compile_s, times, _peak_rss_mb()
 
 
-def _time_workers(robot, st, pb, batch, method, max_iter, repeats, workers, chunk):
+def _time_workers(robot, st, pb, batch, method, max_iter, repeats, workers, chunk, midpoints):
     """Steady-state seconds of the whole batch split over ``workers`` processes
     (one per core, :mod:`jaxcam.workers`): per repeat the slowest worker's
     time (all start together), best of the repeats; and the longest compile."""
@@ -115,7 +118,7 @@ def _time_workers(robot, st, pb, batch, method, max_iter, repeats, workers, chun
     parts = [jax.tree_util.tree_map(lambda a, i=i: np.asarray(a[bounds[i]:bounds[i + 1]]), pb) for i in range(workers)]
     with mp.get_context("spawn").Manager() as manager, worker_pool(workers) as pool:
         barrier = manager.Barrier(workers)
-        futures = [pool.submit(_worker_times, robot, st, part, method, max_iter, repeats, barrier, chunk)
+        futures = [pool.submit(_worker_times, robot, st, part, method, max_iter, repeats, barrier, chunk, midpoints)
                    for part in parts]
         results = [f.result() for f in futures]
     per_repeat = np.max(np.array([r[1] for r in results]), axis=0)
@@ -123,7 +126,8 @@ def _time_workers(robot, st, pb, batch, method, max_iter, repeats, workers, chun
 
 
 def bench_planner(robot, st: gait.GaitStructure, p: gait.GaitParams, batch: int = 1, method: str = "cam",
-                  max_iter: int = 2, repeats: int = 3, workers: int = 1, chunk: int = CHUNK) -> dict:
+                  max_iter: int = 2, repeats: int = 3, workers: int = 1, chunk: int = CHUNK,
+                  midpoints: bool = True) -> dict:
     """Throughput of Algorithm 1 on a jittered batch (module docstring).
 
     ``plans_per_second`` is that of ``workers`` processes, one per core, the
@@ -133,7 +137,9 @@ def bench_planner(robot, st: gait.GaitStructure, p: gait.GaitParams, batch: int 
     A batch of one plans with ``planner_model(robot, structured=False)``
     (LM and LAPACK: the lower latency), a larger batch with the structured
     solvers (``structured`` in the result). Each process vmaps ``chunk``
-    plans at a time (:data:`CHUNK`)."""
+    plans at a time (:data:`CHUNK`). ``midpoints`` as in
+    :func:`jaxcam.planner.plan_cam` (False: the paper's samples,
+    computeIKwithCMM at the eCMP waypoints only)."""
     if int(chunk) < 1:
         raise ValueError(f"chunk = {chunk}: must be >= 1")
     workers = min(resolve_workers(workers), batch)
@@ -141,14 +147,14 @@ def bench_planner(robot, st: gait.GaitStructure, p: gait.GaitParams, batch: int 
     model = planner.planner_model(robot, structured)
     pb = jittered_batch(p, st, batch)
     s = planner.PlannerSettings(tol=0.0)  # run exactly max_iter iterations
-    plans = _plans_fn(model, st, method, max_iter, chunk)
+    plans = _plans_fn(model, st, method, max_iter, chunk, midpoints)
 
     compile_s, total = _time(plans, (pb,), repeats)
     one_process = batch / total
     workers_compile_s = worker_rss = None
     if workers > 1:
         workers_compile_s, total, worker_rss = _time_workers(robot, st, pb, batch, method, max_iter, repeats, workers,
-                                                             chunk)
+                                                             chunk, midpoints)
 
     # --- stage breakdown (one iteration's work, on the first sub-batch of the same batch) ---
     n_stage = min(chunk, batch)
@@ -157,7 +163,7 @@ def bench_planner(robot, st: gait.GaitStructure, p: gait.GaitParams, batch: int 
     use_swing = method in ("swing", "cam")
     W0 = jax.vmap(lambda q: planner.default_swing_waypoints(q, st))(pb)
     plan0 = jax.vmap(lambda q: dcm.plan_dcm(q, st))(pb)
-    if use_swing:
+    if use_swing and midpoints:
         samples = jax.jit(jax.vmap(lambda pl: planner.dynamics_samples(st, pl)))(plan0)
     else:
         samples = (plan0.X, plan0.Xd, plan0.Xdd, plan0.t)
@@ -199,7 +205,7 @@ def bench_planner(robot, st: gait.GaitStructure, p: gait.GaitParams, batch: int 
         L, Ld = gait.cam_waypoints(st)
 
         def one(q, pl, d, w):
-            at_w, at_mid = planner.split_samples(st, d)
+            at_w, at_mid = planner.split_samples(st, d) if midpoints else (d, None)
             return planner._swing_update(model, q, st, pl, at_w, at_mid, w, w, s, L, Ld)[0].W
         return jax.vmap(one)(pb, plan, dyn, W)
 
@@ -213,7 +219,8 @@ def bench_planner(robot, st: gait.GaitStructure, p: gait.GaitParams, batch: int 
         stages["qp"] = _time(stage_qp, (pb, plan0, dyn0, W0), repeats)
     return {
         "robot": robot.name, "batch": batch, "method": method, "iterations": max_iter,
-        "waypoints": st.n_waypoints, "workers": workers, "chunk": chunk, "structured": structured,
+        "waypoints": st.n_waypoints, "midpoints": midpoints, "samples_per_iteration": int(samples[3].shape[1]),
+        "workers": workers, "chunk": chunk, "structured": structured,
         "plans_per_second": batch / total,
         "ms_per_plan": 1e3 * total / batch, "plans_per_second_one_process": one_process,
         "worker_speedup": batch / total / one_process, "compile_seconds": compile_s,

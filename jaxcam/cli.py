@@ -117,7 +117,7 @@ def _cmd_plan(args) -> int:
     if loaded is None:
         return 2
     robot, st, params = loaded
-    out = run_plan(robot, st, params, method=args.method, max_iter=args.max_iter)
+    out = run_plan(robot, st, params, method=args.method, max_iter=args.max_iter, midpoints=not args.waypoints_only)
     extra = per_iteration_cop(robot, st, params, out) if args.plot else None  # Figs. 3 and 4 per iteration
     path = save_plan_npz(args.out, robot, out, extra)
     if args.plot:
@@ -157,12 +157,13 @@ def _cmd_bench(args) -> int:
         print(f"error: --chunk {chunk}: must be >= 1", file=sys.stderr)
         return 2
     r = bench_planner(robot, st, params, batch=args.batch, method=args.method, max_iter=args.max_iter,
-                      workers=args.workers, chunk=chunk)
+                      workers=args.workers, chunk=chunk, midpoints=not args.waypoints_only)
     if args.json:
         print(json.dumps(r))
         return 0
     stages = ", ".join(f"{k} {v:.2f}" for k, v in r["stage_ms_per_plan_per_iteration"].items())
-    print(f"{r['robot']} {r['method']}, batch {r['batch']}, {r['waypoints']} waypoints, {r['iterations']} iterations: "
+    print(f"{r['robot']} {r['method']}, batch {r['batch']}, {r['waypoints']} waypoints "
+          f"({r['samples_per_iteration']} IK samples an iteration), {r['iterations']} iterations: "
           f"{r['plans_per_second']:.1f} plans/s ({r['ms_per_plan']:.2f} ms/plan) on {r['workers']} worker process(es) "
           f"in sub-batches of {r['chunk']}, "
           f"{r['plans_per_second_one_process']:.1f} in one process; compile {r['compile_seconds']:.1f} s; "
@@ -283,6 +284,9 @@ def _planner_arguments(parser, example_gait: str, max_iter: int, max_iter_help: 
     parser.add_argument("--method", default="cam", help="baseline | ecmp | swing | cam")
     parser.add_argument("--max-iter", type=int, default=max_iter, help=max_iter_help)
     parser.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="override a gait field")
+    parser.add_argument("--waypoints-only", action="store_true",
+                        help="swing-QP limits (and computeIKwithCMM) at the eCMP waypoints only, as the paper; "
+                             "default: also at the single-support midpoints")
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -73,14 +73,15 @@ def per_iteration_cop(robot, st, p, out: "PlanOutput", rate_hz: float = 1000.0) 
 
 
 def run_plan(robot, st: gait.GaitStructure, p: gait.GaitParams, method: str = "cam", max_iter: int = 5,
-             settings: planner.PlannerSettings | None = None, rate_hz: float = 1000.0) -> PlanOutput:
+             settings: planner.PlannerSettings | None = None, rate_hz: float = 1000.0,
+             midpoints: bool = True) -> PlanOutput:
     model = planner.planner_model(robot, structured=False)  # one plan at a time: latency
     half = sole_half_sizes(robot)
     times = jnp.asarray(dcm.dense_times(p, st, rate_hz))
     s = planner.PlannerSettings() if settings is None else settings
 
     def full(p, s):
-        cp = planner.plan_cam(model, p, st, method=method, settings=s, max_iter=max_iter)
+        cp = planner.plan_cam(model, p, st, method=method, settings=s, max_iter=max_iter, midpoints=midpoints)
         m = validate.dense_motion(model, p, st, cp, times)
         metrics = validate.metrics(model, p, st, m, half)
         cam_ref = hermite_cam(cp.plan.t, cp.dyn.cam, cp.dyn.cam_rate, times)
@@ -93,7 +94,7 @@ def run_plan(robot, st: gait.GaitStructure, p: gait.GaitParams, method: str = "c
     t2 = time.perf_counter()
     metrics = {k: np.asarray(v).tolist() for k, v in metrics.items()}
     metrics.update(
-        iterations=int(cp.iterations), converged=bool(cp.converged), method=method,
+        iterations=int(cp.iterations), converged=bool(cp.converged), method=method, midpoints=midpoints,
         qp_status=np.asarray(cp.qp_status).tolist(), plan_seconds=t2 - t1, compile_seconds=t1 - t0,
     )
     W_default = np.asarray(planner.default_swing_waypoints(p, st))

@@ -401,7 +401,9 @@ class CAMPlan(NamedTuple):
 
 def _swing_update(model, p, st, plan, dyn, mid, W, W_def, s: PlannerSettings, cam_ref, cam_rate_ref, warm=None):
     """Lines 15-18: one QP per swing phase (vmapped over the steps), the new W
-    and the CAM rate of eq. (20) predicted by the QP's linear model."""
+    and the CAM rate of eq. (20) predicted by the QP's linear model. ``mid``:
+    computeIKwithCMM at the single-support midpoints (more constraint
+    samples), or None (constraints at the waypoints only, as the paper)."""
     idx = swing_phase_indices(st)
     starts = jnp.stack([ph.start for ph in gait.phase_table(p, st) if ph.kind == "ss"])
     sides = np.array([st.swing_side(k) == "right" for k in range(1, st.n_steps + 1)])
@@ -414,9 +416,11 @@ def _swing_update(model, p, st, plan, dyn, mid, W, W_def, s: PlannerSettings, ca
         cam_rate=take(dyn.cam_rate), cam_ref=cam_ref[idx], cam_rate_ref=cam_rate_ref[idx],
     )
     # the midpoints between the phase's waypoints (IK there too): more constraint samples
-    tau_mid = 0.5 * (data.tau[:, 1:] + data.tau[:, :-1])
-    mids = data._replace(tau=tau_mid, J_inv=mid.J_inv, J_dot=mid.J_dot, A_l=mid.A_l, A_l_dot=mid.A_l_dot,
-                         qd=mid.qd, qdd=mid.qdd, cam=None, cam_rate=None, cam_ref=None, cam_rate_ref=None)
+    mids = None
+    if mid is not None:
+        tau_mid = 0.5 * (data.tau[:, 1:] + data.tau[:, :-1])
+        mids = data._replace(tau=tau_mid, J_inv=mid.J_inv, J_dot=mid.J_dot, A_l=mid.A_l, A_l_dot=mid.A_l_dot,
+                             qd=mid.qd, qdd=mid.qdd, cam=None, cam_rate=None, cam_ref=None, cam_rate_ref=None)
     qd_max = model.qd_max * s.qd_scale * s.limit_backoff
     qdd_max = model.qdd_max * s.qdd_scale * s.limit_backoff
 
@@ -441,10 +445,11 @@ def _swing_update(model, p, st, plan, dyn, mid, W, W_def, s: PlannerSettings, ca
     return res, cam_rate
 
 
-def _cold_start(st: gait.GaitStructure, n_sw: int) -> QPSolution:
+def _cold_start(st: gait.GaitStructure, n_sw: int, midpoints: bool = True) -> QPSolution:
     """A zero QPSolution per swing phase (a cold start) with the swing QP's sizes."""
     n = 3 * (n_sw - 2) * 6
-    m = (2 * st.n_ss - 1) * (6 + 2 * 6)  # samples (interior waypoints + midpoints) x (cartesian, q_dot, q_ddot)
+    n_s = 2 * st.n_ss - 1 if midpoints else st.n_ss - 1  # interior waypoints (+ midpoints)
+    m = n_s * (6 + 2 * 6)  # samples x (cartesian, q_dot, q_ddot)
     z = lambda *shape: jnp.zeros((st.n_steps,) + shape)  # noqa: E731
     i = jnp.zeros(st.n_steps, jnp.int32)
     return QPSolution(z(n), z(m), z(m), jnp.zeros((st.n_steps, m), jnp.int8), i, i, z(), z())
@@ -452,8 +457,16 @@ def _cold_start(st: gait.GaitStructure, n_sw: int) -> QPSolution:
 
 def plan_cam(model: PlannerModel, p: gait.GaitParams, st: gait.GaitStructure, method: str = "cam",
              settings: PlannerSettings | None = None, max_iter: int = 5, n_sw: int = 5,
-             cam_ref: jax.Array | None = None, cam_rate_ref: jax.Array | None = None) -> CAMPlan:
-    """Algorithm 1 (lines 8-21) for one gait; ``method`` in METHODS (static)."""
+             cam_ref: jax.Array | None = None, cam_rate_ref: jax.Array | None = None,
+             midpoints: bool = True) -> CAMPlan:
+    """Algorithm 1 (lines 8-21) for one gait; ``method`` in METHODS (static).
+
+    ``midpoints`` (static): the swing QP's joint and Cartesian limits at the
+    phase's interior waypoints and at the midpoints between them
+    (computeIKwithCMM there too: 55 samples an iteration on the paper's
+    timing case instead of 30; limits at the waypoints alone let the swing
+    exceed them between waypoints, see :mod:`jaxcam.swing_qp`); False: at
+    the eCMP waypoints only, as the paper (Sec. V-B, eqs. 17, 22, 23)."""
     if method not in METHODS:
         raise ValueError(f"method = {method!r}: allowed {', '.join(METHODS)}")
     s = PlannerSettings() if settings is None else settings
@@ -470,7 +483,10 @@ def plan_cam(model: PlannerModel, p: gait.GaitParams, st: gait.GaitStructure, me
         delta, W, warm = x
         plan = dcm.plan_dcm(p, st, delta)  # line 10 (and 20 for the previous offsets)
         if use_swing:  # lines 11-14
-            dyn, mid = waypoint_and_midpoint_dynamics(model, p, st, plan, W)
+            if midpoints:
+                dyn, mid = waypoint_and_midpoint_dynamics(model, p, st, plan, W)
+            else:
+                dyn, mid = waypoint_dynamics(model, p, st, plan, W), None
             # lines 15-18; each QP warm-started from its solution of the previous iteration
             res, cam_rate = _swing_update(model, p, st, plan, dyn, mid, W, W0, s, cam_ref, cam_rate_ref, warm)
             W_new, status, its, warm = res.W, res.qp.status, res.qp.iterations, res.qp
@@ -487,7 +503,7 @@ def plan_cam(model: PlannerModel, p: gait.GaitParams, st: gait.GaitStructure, me
         return jnp.max(jnp.abs(a[1] - b[1]))
 
     fp = FixedPointIteration(T, max_iter=n_iter, distance=distance, keep_history=True)
-    res = fp.run((jnp.zeros((n_w, 2)), W0, _cold_start(st, n_sw)), None, s.tol)
+    res = fp.run((jnp.zeros((n_w, 2)), W0, _cold_start(st, n_sw, midpoints)), None, s.tol)
     delta, W, _ = res.x
     plan = dcm.plan_dcm(p, st, delta)
     dyn = waypoint_dynamics(model, p, st, plan, W)

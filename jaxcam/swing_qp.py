@@ -20,8 +20,9 @@ Algorithm 1 does:
 Cost (21), squared weighted norms summed over the phase's waypoints:
 Q1 |L_c - L_c^d|^2 + Q2 |L_c_dot - L_c_dot^d|^2 + Q3 |x_sw_dot|^2 + Q4 |x_sw_ddot|^2.
 Constraints, at the phase's interior waypoints and at the midpoints between
-them (limits only at the waypoints let spikes through between them, the
-notes measured 1.75x): the Cartesian box (22) around the default swing with
+them (limits only at the waypoints, the paper's samples and the choice
+``plan_cam(midpoints=False)``, let spikes through between them, the notes
+measured 1.75x): the Cartesian box (22) around the default swing with
 the sole above the ground, and |q_dot| <= q_dot_max, |q_ddot| <= q_ddot_max on
 the swing leg's joints. The endpoints of the swing are fixed (lift-off and
 touch-down poses at rest).
@@ -116,15 +117,15 @@ def _sample_terms(data_i, W, knots, interior, sw_cols, legs):
     )
 
 
-def build_swing_qp(data: PhaseData, mid: PhaseData, W: jax.Array, W_default: jax.Array, T_sw, floor_z, side,
+def build_swing_qp(data: PhaseData, mid: PhaseData | None, W: jax.Array, W_default: jax.Array, T_sw, floor_z, side,
                    legs: jax.Array, qd_max: jax.Array, qdd_max: jax.Array,
                    weights: SwingWeights, bounds: SwingBounds):
     """The QP of eq. (21) for one swing phase; returns (QP, helpers for the result).
 
     ``data``: the phase's n_p waypoints (the cost); ``mid``: the n_p - 1
     midpoints between them (only tau, J_inv, J_dot, A_l, A_l_dot, qd and qdd
-    are read). The constraint samples are the interior waypoints, then the
-    midpoints."""
+    are read), or None. The constraint samples are the interior waypoints,
+    then the midpoints (none with ``mid`` None: the paper's samples)."""
     n_sw = W.shape[0] // 3
     interior = swing.interior_mask(n_sw)
     knots = swing.knot_times(T_sw, n_sw)
@@ -132,7 +133,8 @@ def build_swing_qp(data: PhaseData, mid: PhaseData, W: jax.Array, W_default: jax
     Q1, Q2, Q3, Q4 = (jnp.asarray(q, W.dtype) for q in weights)
     n_p = data.tau.shape[0]
     fields = ("tau", "J_inv", "J_dot", "A_l", "A_l_dot", "qd", "qdd")
-    both = [jnp.concatenate([getattr(data, f), getattr(mid, f)]) for f in fields]
+    sources = (data,) if mid is None else (data, mid)
+    both = [jnp.concatenate([getattr(src, f) for src in sources]) for f in fields]
     # the linear pieces once per point: waypoints (cost and, interior, constraints), then midpoints
     terms = jax.vmap(lambda *a: _sample_terms(a, W, knots, interior, sw_cols, legs))(*both)
     per = {k: v[:n_p] for k, v in terms.items()}
@@ -176,7 +178,7 @@ def build_swing_qp(data: PhaseData, mid: PhaseData, W: jax.Array, W_default: jax
     # --- constraints at interior waypoints and midpoints ---------------------
     # (computeIKwithCMM run at the midpoints too: an average of the
     # neighbouring waypoints' terms misses the curvature, 5 % of q_ddot_max)
-    tau_s = jnp.concatenate([data.tau[1:-1], mid.tau])
+    tau_s = data.tau[1:-1] if mid is None else jnp.concatenate([data.tau[1:-1], mid.tau])
     rows_s = jax.vmap(lambda t: swing.quintic_rows(t, knots))(tau_s)  # 3 x (n_s, 3 n_sw)
     cPs, cVs, cAs = (R[:, ~interior] @ W_fix for R in rows_s)  # (n_s, 6) the fixed knots' share
     G, H, Ms = samples["G"], samples["H"], samples["M"]
@@ -208,7 +210,7 @@ def build_swing_qp(data: PhaseData, mid: PhaseData, W: jax.Array, W_default: jax
     return qp, helpers
 
 
-def solve_swing_qp(data: PhaseData, mid: PhaseData, W, W_default, T_sw, floor_z, side, legs, qd_max, qdd_max,
+def solve_swing_qp(data: PhaseData, mid: PhaseData | None, W, W_default, T_sw, floor_z, side, legs, qd_max, qdd_max,
                    weights: SwingWeights, bounds: SwingBounds, settings: ADMMSettings,
                    init: QPSolution | None = None, solver: ADMM = SWING_SOLVER) -> SwingQPResult:
     """Build and solve eq. (21) for one swing phase with our ADMM."""

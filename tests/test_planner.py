@@ -8,7 +8,7 @@ import mujoco
 import numpy as np
 import pytest
 
-from jaxcam import dcm, gait, planner
+from jaxcam import dcm, gait, planner, swing_qp
 
 ST = gait.GaitStructure(n_steps=2, n_ss=12, n_ds=4, n_settle=6)
 
@@ -129,10 +129,11 @@ def test_vmap_equals_loop_and_forward_derivative_matches_finite_differences(talo
     np.testing.assert_allclose(g, fd, rtol=1e-5)
 
 
-def test_swing_qp_keeps_a_tight_velocity_limit_that_the_default_swing_breaks(talos):
-    """Joint velocity limit set below what the Section III swing needs: the
-    baseline breaks it, the optimised swing (swing QP only) keeps it at every
-    waypoint, evaluated by IK on the final trajectory (not the QP's model)."""
+@pytest.fixture(scope="module")
+def tight_limit(talos):
+    """0.3 m steps and a joint velocity limit 15 % below the peak of the
+    Section III swing (accelerations left free): the model, the gait, the
+    baseline plan, the limit scale and the swing-leg velocity ratio."""
     model = planner.planner_model(talos)
     p = gait.make_params(ST, step_length=0.3, t_ss=0.7, t_ds=0.2, t_settle=0.6, com_height=0.82)
     idx = planner.swing_phase_indices(ST)
@@ -147,16 +148,71 @@ def test_swing_qp_keeps_a_tight_velocity_limit_that_the_default_swing_breaks(tal
             out.append(np.max(qd[idx[k]][:, dofs] / lim))
         return max(out)
 
-    run = jax.jit(lambda p, s, method: planner.plan_cam(model, p, ST, method=method, max_iter=4, settings=s),
-                  static_argnums=2)
-    base = run(p, planner.PlannerSettings(), "baseline")
-    need = swing_leg_ratio(base, 1.0)
-    scale = 0.85 * need  # a velocity limit 15 % below the default swing's peak (accelerations left free)
-    opt = run(p, planner.PlannerSettings(qd_scale=scale, qdd_scale=10.0), "swing")
+    base = jax.jit(lambda p: planner.plan_cam(model, p, ST, method="baseline"))(p)
+    scale = 0.85 * swing_leg_ratio(base, 1.0)
     assert swing_leg_ratio(base, scale) > 1.1
+    return model, p, base, scale, swing_leg_ratio
+
+
+@pytest.mark.parametrize("midpoints", [True, pytest.param(False, marks=pytest.mark.slow)])  # False: +50 s
+def test_swing_qp_keeps_a_tight_velocity_limit_that_the_default_swing_breaks(tight_limit, midpoints):
+    """Joint velocity limit set below what the Section III swing needs: the
+    baseline breaks it, the optimised swing (swing QP only) keeps it at every
+    waypoint, evaluated by IK on the final trajectory (not the QP's model);
+    with the limits at the waypoints and the midpoints, and at the waypoints
+    only (the paper's samples)."""
+    model, p, base, scale, swing_leg_ratio = tight_limit
+    settings = planner.PlannerSettings(qd_scale=scale, qdd_scale=10.0)
+    opt = jax.jit(lambda p, s: planner.plan_cam(model, p, ST, method="swing", max_iter=4, settings=s,
+                                                midpoints=midpoints))(p, settings)
     assert np.all(np.asarray(opt.qp_status) == 1)
     assert swing_leg_ratio(opt, scale) <= 1.0  # the QP's model is exact at its samples (IK says so)
     assert bool(opt.dyn.ik_converged.all())
+
+
+def test_waypoint_only_qp_is_the_midpoint_qp_without_the_midpoint_rows():
+    """build_swing_qp with mid=None (the paper's constraint samples) is the QP
+    with midpoints, its cost unchanged and its constraints the rows of the
+    interior waypoints (random per-sample data: this is algebra)."""
+    rng = np.random.default_rng(0)
+    n_p, nv, n_sw, T = 6, 18, 5, 0.7
+    r = lambda *shape: jnp.asarray(rng.normal(size=shape))  # noqa: E731
+
+    def phase(tau):
+        n = tau.shape[0]
+        return swing_qp.PhaseData(tau=jnp.asarray(tau), J_inv=r(n, nv, nv), J_dot=r(n, nv, nv), A_l=r(n, 3, nv),
+                                  A_l_dot=r(n, 3, nv), qd=r(n, nv), qdd=r(n, nv), cam=r(n, 3), cam_rate=r(n, 3),
+                                  cam_ref=r(n, 3), cam_rate_ref=r(n, 3))
+
+    tau = np.linspace(0.0, T, n_p)
+    data, mid = phase(tau), phase(0.5 * (tau[1:] + tau[:-1]))
+    W = 0.05 * r(3 * n_sw, 6)
+    legs = jnp.arange(12, 18)
+    args = (W, W, T, -0.01, True, legs, jnp.full(6, 5.0), jnp.full(6, 30.0), swing_qp.SwingWeights(),
+            swing_qp.SwingBounds())
+    build = jax.jit(lambda data, mid: swing_qp.build_swing_qp(data, mid, *args)[0])
+    qp_m, qp_w = build(data, mid), build(data, None)
+    n_s_m, n_s_w = 2 * n_p - 3, n_p - 2
+    assert qp_w.A.shape == (n_s_w * 18, qp_m.A.shape[1])
+    # rows are [Cartesian (n_s, 6); q_dot (n_s, 6); q_ddot (n_s, 6)]: the waypoints come first in each block
+    keep = np.concatenate([b * n_s_m * 6 + np.arange(n_s_w * 6) for b in range(3)])
+    np.testing.assert_array_equal(qp_w.P, qp_m.P)
+    np.testing.assert_array_equal(qp_w.q, qp_m.q)
+    np.testing.assert_allclose(qp_w.A.dense(), qp_m.A.dense()[keep], rtol=1e-14, atol=1e-14)
+    np.testing.assert_allclose(qp_w.l, qp_m.l[keep], rtol=1e-14, atol=1e-14)
+    np.testing.assert_allclose(qp_w.u, qp_m.u[keep], rtol=1e-14, atol=1e-14)
+
+
+def test_plan_with_waypoint_only_limits_traces_with_the_paper_sizes(talos):
+    """plan_cam(midpoints=False) traces (its cold QP start has the QP's sizes:
+    a while loop refuses a carry that changes shape) with the interior
+    waypoints' rows only."""
+    model = planner.planner_model(talos)
+    p = gait.make_params(ST, step_length=0.2, t_ss=0.7, t_ds=0.2, t_settle=0.6, com_height=0.82)
+    out = jax.eval_shape(lambda p: planner.plan_cam(model, p, ST, method="cam", max_iter=2, midpoints=False), p)
+    assert out.W.shape == (ST.n_steps, 15, 6)
+    assert planner._cold_start(ST, 5, midpoints=False).y.shape == (ST.n_steps, (ST.n_ss - 1) * 18)
+    assert planner._cold_start(ST, 5).y.shape == (ST.n_steps, (2 * ST.n_ss - 1) * 18)
 
 
 def test_cam_aware_plan_meets_the_acceleration_limit_and_the_cop(talos):

@@ -35,8 +35,9 @@ def test_bench_splits_the_batch_over_workers(talos):
     from jaxcam.gait import load_gait
 
     st, p, _ = load_gait("configs/gaits/paper_timing_case.yaml")
-    r = bench_planner(talos, st, p, batch=4, workers=2, repeats=1)
+    r = bench_planner(talos, st, p, batch=4, workers=2, repeats=1, midpoints=False)  # the paper's IK samples
     assert r["workers"] == 2 and r["worker_compile_seconds"] > 0
+    assert r["midpoints"] is False and r["samples_per_iteration"] == st.n_waypoints == 30
     assert r["plans_per_second"] > 0 and r["plans_per_second_one_process"] > 0
     assert r["worker_speedup"] == pytest.approx(r["plans_per_second"] / r["plans_per_second_one_process"])
 

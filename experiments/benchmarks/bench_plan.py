@@ -5,7 +5,10 @@
 
 Cases: the paper's timing case (configs/gaits/paper_timing_case.yaml: one
 step, 30 waypoints; the paper reports 6.87 ms per plan, 146 plans/s, on one
-i7-11700K core) and the 4-step flat walk, each at the given batch sizes.
+i7-11700K core) and the 4-step flat walk, each at the given batch sizes;
+the timing case also with the swing-QP limits at the waypoints only
+(``midpoints=False``: IK and CMM at the 30 waypoints, the paper's count;
+by default the planner adds the 25 single-support midpoints).
 Compile time is apart, outputs are block_until_ready, the steady state is
 the best of 3, the gait is jittered across the batch, and the stages of one
 iteration (DCM, dynamics = IK + CMM, QP) are timed alone. Same harness as `jaxcam bench`:
@@ -34,21 +37,23 @@ def main():
     args = ap.parse_args()
     robot = load_robot("talos")
     rows = []
-    for gait_file, batches in (("configs/gaits/paper_timing_case.yaml", args.batches),
-                               ("configs/gaits/paper_flat_walk.yaml", args.flat_batches)):
+    timing = "configs/gaits/paper_timing_case.yaml"
+    for gait_file, batches, midpoints in ((timing, args.batches, True), (timing, args.batches, False),
+                                          ("configs/gaits/paper_flat_walk.yaml", args.flat_batches, True)):
         st, p, _ = load_gait(gait_file)
         for b in batches:
             r = bench_planner(robot, st, p, batch=b, method="cam", max_iter=2, workers=args.workers,
-                              chunk=args.chunk)
+                              chunk=args.chunk, midpoints=midpoints)
             r["gait"] = gait_file
             rows.append(r)
             print(json.dumps(r))
-    print("\n| gait | batch | workers | plans/s | one process | ms/plan | compile s | DCM | dynamics (IK + CMM) "
-          "| IK | CMM | QP (ms/plan/iteration) |")
-    print("|---|---|---|---|---|---|---|---|---|---|---|---|")
+    print("\n| gait | IK samples | batch | workers | plans/s | one process | ms/plan | compile s | DCM "
+          "| dynamics (IK + CMM) | IK | CMM | QP (ms/plan/iteration) |")
+    print("|---|---|---|---|---|---|---|---|---|---|---|---|---|")
     for r in rows:
         s = r["stage_ms_per_plan_per_iteration"]
-        print(f"| {Path(r['gait']).stem} | {r['batch']} | {r['workers']} | {r['plans_per_second']:.1f} | "
+        print(f"| {Path(r['gait']).stem} | {r['samples_per_iteration']} | {r['batch']} | {r['workers']} | "
+              f"{r['plans_per_second']:.1f} | "
               f"{r['plans_per_second_one_process']:.1f} | {r['ms_per_plan']:.2f} | "
               f"{r['compile_seconds']:.1f} | {s['dcm']:.3f} | {s['dynamics']:.2f} | {s['ik']:.2f} | {s['cmm']:.2f} | "
               f"{s.get('qp', 0):.2f} |")
