@@ -138,7 +138,8 @@ def build_swing_qp(data: PhaseData, mid: PhaseData | None, W: jax.Array, W_defau
     # the linear pieces once per point: waypoints (cost and, interior, constraints), then midpoints
     terms = jax.vmap(lambda *a: _sample_terms(a, W, knots, interior, sw_cols, legs))(*both)
     per = {k: v[:n_p] for k, v in terms.items()}
-    samples = {k: jnp.concatenate([v[1:n_p - 1], v[n_p:]]) for k, v in terms.items()}
+    at_samples = lambda v: jnp.concatenate([v[1:n_p - 1], v[n_p:]])  # noqa: E731  interior waypoints, midpoints
+    samples = {k: at_samples(v) for k, v in terms.items()}
 
     # the swing's velocity and acceleration at the waypoints, x_dot = (v' kron I_6) w + c_v
     # (w = vec of the interior knots X (n_k, 6)): v, a the interior spline rows (n_p, n_k),
@@ -178,7 +179,7 @@ def build_swing_qp(data: PhaseData, mid: PhaseData | None, W: jax.Array, W_defau
     # --- constraints at interior waypoints and midpoints ---------------------
     # (computeIKwithCMM run at the midpoints too: an average of the
     # neighbouring waypoints' terms misses the curvature, 5 % of q_ddot_max)
-    tau_s = data.tau[1:-1] if mid is None else jnp.concatenate([data.tau[1:-1], mid.tau])
+    tau_s = at_samples(both[fields.index("tau")])
     rows_s = jax.vmap(lambda t: swing.quintic_rows(t, knots))(tau_s)  # 3 x (n_s, 3 n_sw)
     cPs, cVs, cAs = (R[:, ~interior] @ W_fix for R in rows_s)  # (n_s, 6) the fixed knots' share
     G, H, Ms = samples["G"], samples["H"], samples["M"]
