@@ -271,8 +271,9 @@ def _cmd_validate(args) -> int:
         print(f"on the {len(pe['gaits'])} gaits feasible and standing with every method, measured CoP error mean x / y: "
               + ", ".join(f"{m} {pe[f'{m}_mjx_cop_err_mean_x'] * 1e3:.2f} / {pe[f'{m}_mjx_cop_err_mean_y'] * 1e3:.2f} mm"
                           for m in res["methods"]))
+    print(mjx_validate.format_agreement(res["agreement"]))
     print(f"{res['env_steps_per_second']:.0f} env-steps/s, rollout compile {res['compile_seconds_rollout']:.0f} s; "
-          f"wrote {target / 'mjx_table.csv'}, {target / 'mjx_summary.json'}"
+          f"wrote {target / 'mjx_table.csv'}, {target / 'mjx_summary.json'}, {target / mjx_validate.AGREEMENT}"
           + (f", {res['figures'][0]}" if res["figures"] else ""))
     return 0
 

@@ -51,6 +51,8 @@ FREE, BALL, SLIDE, HINGE = (
         "qpos0",
         "site_pos",
         "site_rot",
+        "dof_armature",
+        "dof_damping",
     ],
     meta_fields=[
         "nq",
@@ -89,6 +91,8 @@ class KinTree:
     qpos0: jax.Array  # (nq,)
     site_pos: jax.Array  # (nsite, 3)
     site_rot: jax.Array  # (nsite, 3, 3)
+    dof_armature: jax.Array  # (nv,) rotor inertia reflected to each dof (kg m^2), added to M's diagonal
+    dof_damping: jax.Array  # (nv,) viscous joint damping (N m s/rad)
     # static (hashable tuples)
     nq: int
     nv: int
@@ -143,6 +147,8 @@ def kin_tree_from_mj_model(m: mujoco.MjModel) -> KinTree:
         qpos0=f(m.qpos0),
         site_pos=f(m.site_pos.reshape(-1, 3)),
         site_rot=f([_quat_to_mat_np(q) for q in m.site_quat] or np.zeros((0, 3, 3))),
+        dof_armature=f(m.dof_armature),
+        dof_damping=f(m.dof_damping),
         nq=int(m.nq),
         nv=int(m.nv),
         body_parent=tuple(int(p) if b else -1 for b, p in enumerate(m.body_parentid)),

@@ -31,6 +31,8 @@ REASON_COLOURS = {
     "numerical_error": "#000000",
     "joint_velocity_limit": "#d73027",
     "joint_acceleration_limit": "#fc8d59",
+    "joint_torque_limit": "#a50026",
+    "contact_force": "#74add1",
     "cop_outside_sole": "#4575b4",
     "qp_infeasible": "#984ea3",
     "not_converged": "#fee090",
@@ -41,7 +43,8 @@ METHOD_STYLE = {"baseline": ("k", "--"), "ecmp": ("C0", "-."), "swing": ("C4", "
 def _margin(r: dict, cop_scale: float) -> float:
     """0 (at a limit) .. 1 (far from every limit): the smallest normalised margin
     (the CoP margin over the largest one in the table, about the sole's half-width)."""
-    vals = [1.0 - r["qdot_ratio_max"], 1.0 - r["qddot_ratio_max"], r["cop_margin_min"] / cop_scale]
+    vals = [1.0 - r["qdot_ratio_max"], 1.0 - r["qddot_ratio_max"], 1.0 - r.get("torque_ratio_max", np.nan),
+            1.0 - r.get("friction_ratio_max", np.nan), r["cop_margin_min"] / cop_scale]
     vals = [v for v in vals if np.isfinite(v)]
     return float(np.clip(min(vals), 0.0, 1.0)) if vals else 0.0
 

@@ -11,7 +11,9 @@ Two inputs:
   shape). The results go to ``mjx_table.csv`` (merged into ``table.csv`` as the
   ``mjx_*`` columns; gaits not validated have them empty), ``mjx_summary.json``
   (per method: validated, passed, the pass fraction of the sweep-feasible
-  gaits, measured CoP errors) and ``mjx_cop.png`` (measured against desired
+  gaits, measured CoP errors), ``mjx_agreement.json`` (per method the sweep's
+  verdict against the MJX outcome, :data:`SUCCESS`: the confusion table's four
+  counts and the agreement) and ``mjx_cop.png`` (measured against desired
   CoP for one gait, as the paper's Fig. 6).
 """
 
@@ -138,6 +140,42 @@ def choose_gaits(rows: list[dict], methods: tuple[str, ...], n: int) -> list[int
 
 
 MJX_TABLE = "mjx_table.csv"
+AGREEMENT = "mjx_agreement.json"
+SUCCESS = {"foothold_err_max": 0.02, "torque_sat_longest": 0.02, "slip_max": 0.01}
+"""What a rollout must meet to count as executed: it stands through the whole gait,
+each stance sole within 2 cm of its planned foothold, no motor at its torque limit
+for more than 20 ms, no loaded sole slipping more than 1 cm."""
+
+
+def mjx_success(r: dict) -> bool:
+    """The MJX outcome of one rollout's metrics (:data:`SUCCESS`)."""
+    return bool(r["mjx_ok"]) and all(float(r[f"mjx_{k}"]) <= v for k, v in SUCCESS.items())
+
+
+def agreement(results: list[dict], methods: tuple[str, ...]) -> dict:
+    """Per method: the sweep's verdict against the MJX outcome over the validated
+    gaits (the four counts of the confusion table) and the fraction that agree."""
+    out = {}
+    for m in methods:
+        mine = [r for r in results if r["method"] == m]
+        c = {f"{'feasible' if f else 'infeasible'}_{'success' if ok else 'failure'}":
+             sum(1 for r in mine if bool(r["sweep_feasible"]) == f and bool(r["mjx_success"]) == ok)
+             for f in (True, False) for ok in (True, False)}
+        agree = c["feasible_success"] + c["infeasible_failure"]
+        out[m] = c | {"validated": len(mine), "agreement": agree / len(mine) if mine else None}
+    return {"criteria": SUCCESS, "per_method": out}
+
+
+def format_agreement(a: dict) -> str:
+    """The confusion tables as text (jaxcam validate prints them)."""
+    lines = []
+    for m, c in a["per_method"].items():
+        frac = "n/a" if c["agreement"] is None else f"{100 * c['agreement']:.1f} %"
+        lines += [f"{m}: sweep verdict against MJX outcome ({c['validated']} gaits, agreement {frac})",
+                  f"  {'':>18} {'MJX success':>12} {'MJX failure':>12}",
+                  f"  {'sweep feasible':>18} {c['feasible_success']:>12} {c['feasible_failure']:>12}",
+                  f"  {'sweep infeasible':>18} {c['infeasible_success']:>12} {c['infeasible_failure']:>12}"]
+    return "\n".join(lines)
 
 
 def validate_sweep(folder: str | Path, n: int = 16, methods: tuple[str, ...] | None = None, batch: int = 16,
@@ -217,6 +255,7 @@ def validate_sweep(folder: str | Path, n: int = 16, methods: tuple[str, ...] | N
                     kept[(g, method)] = (refs[k], logs[k])
                 else:
                     r |= {key: np.nan for key in rollout.METRIC_KEYS} | {"mjx_ok": False, "mjx_fell": False}
+                r["mjx_success"] = mjx_success(r)
                 results.append(r)
             _write_table(folder, results, methods)  # after every batch: an interrupted run keeps what it did
             if bar is not None:
@@ -265,6 +304,8 @@ def validate_sweep(folder: str | Path, n: int = 16, methods: tuple[str, ...] | N
         "figures": [str(p) for p in figs],
         "controller": dict(zip(rollout.RolloutSettings._fields, map(float, runner.settings))),
     }
+    out["agreement"] = agreement(results, methods)
+    (folder / AGREEMENT).write_text(json.dumps(out["agreement"], indent=2))
     (folder / "mjx_summary.json").write_text(json.dumps(out, indent=2))
     return out
 
@@ -272,7 +313,7 @@ def validate_sweep(folder: str | Path, n: int = 16, methods: tuple[str, ...] | N
 def _write_table(folder: Path, results: list[dict], methods: tuple[str, ...]) -> None:
     from jaxcam import sweep
 
-    cols = ["gait_index", "method", "sweep_feasible", "plan_ik_ok", *rollout.METRIC_KEYS]
+    cols = ["gait_index", "method", "sweep_feasible", "plan_ik_ok", *rollout.METRIC_KEYS, "mjx_success"]
     rows = sorted(results, key=lambda r: (r["gait_index"], methods.index(r["method"])))
     sweep._write_atomic(folder / MJX_TABLE, sweep._rows_text(cols, rows))
 

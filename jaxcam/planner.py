@@ -51,6 +51,12 @@ class PlannerModel(NamedTuple):
     dof_full_idx: np.ndarray  # (nv_r,)
     q_full_nominal: jax.Array  # (nq,) the full model's nominal posture
     nv_full: int
+    # the full model, for the torques of the planned motion (jaxcam.dynamics)
+    full_tree: kin.KinTree
+    tau_max: jax.Array  # (nv,) motor torque limits of the full model's dofs (inf on the base)
+    sole_sites_full: tuple[int, int]  # static: the sole sites in the full model (left, right)
+    sole_half: jax.Array  # (2, 2) half length and width of each sole (left, right)
+    mu: jax.Array  # Coulomb friction coefficient, soles on the floor
     blocks: BlockPattern | None = None  # static: the block structure of J (its inverse by a Schur complement)
 
     def full_qpos(self, q):
@@ -92,6 +98,9 @@ def planner_model(robot, structured: bool = True) -> PlannerModel:
         base_rot0=fr.xmat[spec.base_body], mass=jnp.asarray(r.mass), leg_dofs=legs,
         qd_max=jnp.asarray(r.qvel_max[legs]), qdd_max=jnp.asarray(r.qacc_max[legs]),
         qpos_full_idx=red.qpos_idx, dof_full_idx=red.dof_idx, q_full_nominal=jnp.asarray(robot.q_nominal), nv_full=robot.nv,
+        full_tree=robot.kin, tau_max=jnp.asarray(robot.effort_max),
+        sole_sites_full=tuple(robot.site_id(f.site) for f in robot.feet),
+        sole_half=jnp.asarray([f.half_size for f in robot.feet]), mu=jnp.asarray(robot.friction),
         blocks=ik.task_block_pattern(r.kin, spec, r.leg_dof_idx) if structured else None,
     )
 
@@ -336,8 +345,8 @@ def offsets_from_cam_rate(plan: dcm.DCMPlan, cam_rate: jax.Array, mass) -> jax.A
 def cop_on_contact_plane(x, f, cam_rate, z0) -> jax.Array:
     """(N, 3) CoP of eq. (6) from CoM x, contact force f = m (x_ddot - g) and the
     CAM rate, each sample measured from (and returned on) its contact plane z0."""
-    cop = jax.vmap(dcm.cop_from_wrench)(x.at[:, 2].add(-z0), f, cam_rate)
-    return cop.at[:, 2].add(z0)
+    cop_xy = jax.vmap(dcm.cop_from_wrench)(x.at[:, 2].add(-z0), f, cam_rate)
+    return jnp.concatenate([cop_xy, z0[:, None]], axis=1)
 
 
 def multibody_cop(plan: dcm.DCMPlan, cam_rate: jax.Array, mass) -> jax.Array:
@@ -367,6 +376,8 @@ class PlannerSettings(NamedTuple):
     qp: ADMMSettings = ADMMSettings(rho=1e-3, eps_abs=1e-4, eps_rel=1e-4, max_iter=1000)
     qd_scale: float = 1.0  # scales q_dot_max (what-if studies, tests)
     qdd_scale: float = 1.0  # scales q_ddot_max
+    tau_scale: float = 1.0  # scales the motors' torque limits (the feasibility check, jaxcam.sweep)
+    mu_scale: float = 1.0  # scales the soles' friction coefficient (the feasibility check)
     # the QP meets the limits exactly at its samples (waypoints and midpoints);
     # between them the swing overshoots by up to 1.5 % (measured on the sweep
     # gait at 5 ms), so the QP is given the limits x 0.98

@@ -102,6 +102,7 @@ def reduced_model(robot: Robot) -> ReducedModel:
         robot, mj_model=model, kin=kin_tree_from_mj_model(model), leg_qpos_idx=leg_q, leg_dof_idx=leg_v,
         free_joints=(), q_nominal=np.asarray(robot.q_nominal)[qpos_idx].copy(),
         qvel_max=np.asarray(robot.qvel_max)[dof_idx].copy(), qacc_max=np.asarray(robot.qacc_max)[dof_idx].copy(),
+        effort_max=np.asarray(robot.effort_max)[dof_idx].copy(),
         name=robot.name + " (q_f locked)", _spec_xml="",  # internal model, never saved (plan.npz holds the full one)
     )
     return ReducedModel(reduced, robot, qpos_idx, dof_idx)

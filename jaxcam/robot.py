@@ -93,7 +93,13 @@ class Robot:
       q_nominal: (nq,) the nominal posture (Talos: SRDF half-sitting), base
         placed so that both soles are on z = 0.
       qvel_max / qacc_max: (nv,) joint velocity / acceleration limits (inf on
-        the free-joint dofs).
+        the free-joint dofs). An acceleration limit given as ``from_effort``
+        is derived: ``effort / M_dd(q_nominal)``, the acceleration the joint's
+        motor alone gives the bodies it moves (all other joints and the base
+        held, gravity aside), an upper bound on what the joint can do.
+      effort_max: (nv,) the motors' torque limits (URDF ``effort``; inf on the
+        free-joint dofs).
+      friction: Coulomb friction coefficient mu between the soles and the floor.
       source: the resolved path of the model file.
     """
 
@@ -108,6 +114,8 @@ class Robot:
     q_nominal: np.ndarray
     qvel_max: np.ndarray
     qacc_max: np.ndarray
+    effort_max: np.ndarray
+    friction: float
     source: str
     config: dict[str, Any]
 
@@ -156,6 +164,17 @@ def _vec(value, n: int, field: str, positive: bool = False) -> tuple[float, ...]
     return tuple(float(a) for a in arr)
 
 
+def contact_friction(cfg: dict) -> float:
+    """The YAML's ``friction`` (mu, soles on the floor), checked."""
+    try:
+        mu = float(cfg.get("friction", 1.0))
+    except (TypeError, ValueError) as e:
+        raise RobotConfigError(f"friction: {cfg.get('friction')!r} is not a number") from e
+    if not 0.0 < mu <= 5.0:
+        raise RobotConfigError(f"friction: {mu} is outside the allowed range (0, 5]")
+    return mu
+
+
 def resolve_config_path(name_or_path: str | os.PathLike) -> Path:
     p = Path(name_or_path)
     if p.suffix in (".yaml", ".yml") or p.exists():
@@ -195,6 +214,23 @@ def _model_file(cfg: dict, yaml_dir: Path) -> tuple[Path, Path | None]:
         if not srdf.exists():
             raise RobotConfigError(f"source.srdf: {str(srdf)!r} does not exist")
     return path, srdf
+
+
+FROM_EFFORT = "from_effort"
+
+
+def _acceleration_limit(value, field: str) -> float:
+    """An acceleration limit of the YAML: a positive number (rad/s^2), or
+    ``from_effort`` (returned as nan, derived once the model is built)."""
+    if value == FROM_EFFORT:
+        return float("nan")
+    try:
+        v = float(value)
+    except (TypeError, ValueError) as e:
+        raise RobotConfigError(f"{field}: {value!r} must be a number > 0 or {FROM_EFFORT!r}") from e
+    if not v > 0:
+        raise RobotConfigError(f"{field}: {v} must be > 0 (rad/s^2) or {FROM_EFFORT!r}")
+    return v
 
 
 def _urdf_velocity_limits(urdf_text: str) -> dict[str, float]:
@@ -268,6 +304,7 @@ def _build_spec(cfg: dict, path: Path) -> tuple[mujoco.MjSpec, str, list[Foot]]:
     for m in list(spec.meshes):
         spec.delete(m)
 
+    friction = contact_friction(cfg)
     feet_cfg = _require(cfg, "feet", "")
     feet = []
     for side in SIDES:
@@ -292,14 +329,15 @@ def _build_spec(cfg: dict, path: Path) -> tuple[mujoco.MjSpec, str, list[Foot]]:
             contype=1,
             conaffinity=0,
             condim=3,
-            friction=[1.0, 0.005, 0.0001],
+            friction=[friction, 0.005, 0.0001],
             mass=0.0,
             density=0.0,
         )
         feet.append(Foot(side, body, site, center, half, thick))
 
     spec.worldbody.add_geom(
-        name="floor", type=mujoco.mjtGeom.mjGEOM_PLANE, size=[0, 0, 0.05], contype=0, conaffinity=1
+        name="floor", type=mujoco.mjtGeom.mjGEOM_PLANE, size=[0, 0, 0.05], contype=0, conaffinity=1,
+        friction=[friction, 0.005, 0.0001],  # MuJoCo takes the larger of two geoms' coefficients: both mu
     )
     armature = float(cfg.get("armature", 0.0))
     if armature < 0:
@@ -383,10 +421,9 @@ def robot_from_config(cfg: dict, yaml_dir: Path | str = ".") -> Robot:
     # URDF (<limit velocity>) or the YAML; accelerations from the YAML.
     lim_cfg = cfg.get("limits", {}) or {}
     vel_default = float(lim_cfg.get("velocity_default", 10.0))
-    acc_default = float(lim_cfg.get("acceleration_default", 50.0))
-    for fld, val in (("limits.velocity_default", vel_default), ("limits.acceleration_default", acc_default)):
-        if not val > 0:
-            raise RobotConfigError(f"{fld}: {val} must be > 0")
+    acc_default = _acceleration_limit(lim_cfg.get("acceleration_default", FROM_EFFORT), "limits.acceleration_default")
+    if not vel_default > 0:
+        raise RobotConfigError(f"limits.velocity_default: {vel_default} must be > 0")
     urdf_vel = _urdf_velocity_limits(text) if path.suffix.lower() == ".urdf" else {}
     vel_over = lim_cfg.get("velocity", {}) or {}
     acc_over = lim_cfg.get("acceleration", {}) or {}
@@ -394,7 +431,9 @@ def robot_from_config(cfg: dict, yaml_dir: Path | str = ".") -> Robot:
         for jn, v in over.items():
             if jn not in joint_names:
                 raise RobotConfigError(f"{fld}: the model has no joint {jn!r}")
-            if not float(v) > 0:
+            if fld == "limits.acceleration":
+                _acceleration_limit(v, f"{fld}.{jn}")
+            elif not float(v) > 0:
                 raise RobotConfigError(f"{fld}.{jn}: {v} must be > 0")
     qvel_max = np.full(model.nv, np.inf)
     qacc_max = np.full(model.nv, np.inf)
@@ -403,7 +442,11 @@ def robot_from_config(cfg: dict, yaml_dir: Path | str = ".") -> Robot:
             continue
         d = model.jnt_dofadr[j]
         qvel_max[d] = float(vel_over.get(jn, urdf_vel.get(jn, vel_default)))
-        qacc_max[d] = float(acc_over.get(jn, acc_default))
+        over = acc_over.get(jn)
+        qacc_max[d] = acc_default if over is None else _acceleration_limit(over, "")  # nan: from_effort, below
+    effort_max = np.full(model.nv, np.inf)
+    for a in range(model.nu):
+        effort_max[model.jnt_dofadr[model.actuator_trnid[a, 0]]] = float(model.actuator_ctrlrange[a, 1])
 
     # Nominal posture: SRDF group_state and/or YAML values, base on the floor.
     posture: dict[str, float] = {}
@@ -429,6 +472,14 @@ def robot_from_config(cfg: dict, yaml_dir: Path | str = ".") -> Robot:
     q_nominal[1] = -0.5 * (sole_z[0][1] + sole_z[1][1])
     q_nominal[2] = -0.5 * (sole_z[0][2] + sole_z[1][2])
 
+    derive = np.isnan(qacc_max)
+    if derive.any():  # from_effort: effort / M_dd at the nominal posture (the Robot docstring)
+        data.qpos[:] = q_nominal
+        mujoco.mj_forward(model, data)
+        M = np.zeros((model.nv, model.nv))
+        mujoco.mj_fullM(model, data, M)
+        qacc_max[derive] = effort_max[derive] / np.diag(M)[derive]
+
     kin = kin_tree_from_mj_model(model)
     return Robot(
         name=name,
@@ -442,6 +493,8 @@ def robot_from_config(cfg: dict, yaml_dir: Path | str = ".") -> Robot:
         q_nominal=q_nominal,
         qvel_max=qvel_max,
         qacc_max=qacc_max,
+        effort_max=effort_max,
+        friction=contact_friction(cfg),
         source=str(path),
         config=cfg,
         _spec_xml=xml,

@@ -42,9 +42,34 @@ import jax
 import jax.numpy as jnp
 import mujoco
 import numpy as np
-from mujoco import mjx
 
 from jaxcam.gait import SUPPORT_DOUBLE, SUPPORT_FLIGHT, SUPPORT_LEFT, SUPPORT_RIGHT
+
+
+
+def _import_mjx():
+    """``mujoco.mjx``, without the two lines its optional Warp backend prints on
+    import when Warp is absent (jaxcam runs MJX's JAX backend);
+    ``JAXCAM_VERBOSE_BACKENDS=1`` lets them through. Anything else it prints passes."""
+    import contextlib
+    import io
+    import os
+    import sys
+
+    if os.environ.get("JAXCAM_VERBOSE_BACKENDS"):
+        from mujoco import mjx as m
+        return m
+    buf = io.StringIO()
+    with contextlib.redirect_stdout(buf):
+        from mujoco import mjx as m
+    rest = [ln for ln in buf.getvalue().splitlines() if not ln.startswith(("Failed to import warp",
+                                                                         "Failed to import mujoco_warp"))]
+    if rest:
+        print("\n".join(rest), file=sys.stdout)
+    return m
+
+
+mjx = _import_mjx()
 
 SIDES = ("left", "right")
 # the soles (0 left, 1 right) in contact in each support phase of the plan
@@ -93,6 +118,7 @@ class RolloutLog(NamedTuple):
     slip: jax.Array  # (N, 2) accumulated horizontal sole travel while loaded, per foot
     sole: jax.Array  # (N, 2, 2) sole-centre xy, left first
     saturated: jax.Array  # (N,) bool: some motor command was clipped
+    saturated_run: jax.Array  # (N,) int: the longest run of steps, up to step k, any one motor stayed clipped
 
 
 @dataclasses.dataclass(frozen=True, eq=False)
@@ -292,13 +318,14 @@ def initial_data(rm: RolloutModel, qpos: jax.Array, qvel: jax.Array) -> mjx.Data
 
 
 def control(rm: RolloutModel, s: RolloutSettings, ref_k: Reference, d: mjx.Data) -> tuple[jax.Array, jax.Array]:
-    """Joint PD around the reference plus the feed-forward, clipped to the motor ranges."""
+    """Joint PD around the reference plus the feed-forward, clipped to the motor ranges;
+    returns the commands and which motors were clipped (nu,)."""
     leg = jnp.asarray(rm.act_is_leg)
     kp, kd = jnp.where(leg, s.kp_leg, s.kp), jnp.where(leg, s.kd_leg, s.kd)
     u = (ref_k.tau_ff + kp * (ref_k.qpos[rm.act_qpos] - d.qpos[rm.act_qpos])
          + kd * (ref_k.qvel[rm.act_dof] - d.qvel[rm.act_dof]))
     lo, hi = jnp.asarray(rm.ctrl_lo), jnp.asarray(rm.ctrl_hi)
-    return jnp.clip(u, lo, hi), jnp.any((u < lo) | (u > hi))
+    return jnp.clip(u, lo, hi), (u < lo) | (u > hi)
 
 
 def contact_forces(rm: RolloutModel, d: mjx.Data) -> tuple[jax.Array, jax.Array]:
@@ -334,9 +361,11 @@ def rollout(rm: RolloutModel, s: RolloutSettings, ref: Reference) -> RolloutLog:
     weight = rm.mass * rm.gravity
 
     def step(carry, k):
-        d, slip, prev = carry
+        d, slip, prev, run, longest = carry
         ref_k = jax.tree_util.tree_map(lambda a: a[k], ref)
         u, sat = control(rm, s, ref_k, d)
+        run = jnp.where(sat, run + 1, 0)  # steps each motor has stayed clipped
+        longest = jnp.maximum(longest, jnp.max(run))
         dn = mjx.step(rm.mx, d.replace(ctrl=u))
         dn = jax.tree_util.tree_map(lambda a, b: b.astype(a.dtype), d, dn)  # keep the carry's dtypes (x64)
         # dn's positions and contact forces are those of d's state (a step evaluates, then integrates)
@@ -349,11 +378,11 @@ def rollout(rm: RolloutModel, s: RolloutSettings, ref: Reference) -> RolloutLog:
             cop=cop, force=force, foot_fz=fz, com=dn.subtree_com[rm.root_body], base_z=dn.xpos[rm.root_body, 2],
             tilt=jnp.arccos(jnp.clip(z_axis, -1.0, 1.0)), min_body_z=jnp.min(dn.xpos[jnp.asarray(rm.upper_bodies), 2]),
             q_err=jnp.max(jnp.abs(d.qpos[rm.leg_qpos] - ref_k.qpos[rm.leg_qpos])),
-            slip=slip, saturated=sat, sole=xy,
+            slip=slip, saturated=jnp.any(sat), saturated_run=longest, sole=xy,
         )
-        return (dn, slip, xy), rec
+        return (dn, slip, xy, run, longest), rec
 
-    carry0 = (d0, jnp.zeros(2), d0.site_xpos[sites, :2])
+    carry0 = (d0, jnp.zeros(2), d0.site_xpos[sites, :2], jnp.zeros(len(rm.ctrl_lo), jnp.int32), jnp.int32(0))
     _, log = jax.lax.scan(step, carry0, jnp.arange(ref.qpos.shape[0]))
     return log
 
@@ -410,13 +439,15 @@ def rollout_metrics(rm: RolloutModel, s: RolloutSettings, ref: Reference, log: R
         "mjx_q_err_max": jnp.max(jnp.where(valid, log.q_err, 0.0)),
         "mjx_com_err_max": jnp.max(jnp.where(valid, com_err, 0.0)),
         "mjx_torque_sat_share": jnp.sum(vf * log.saturated) / jnp.maximum(jnp.sum(vf), 1.0),
+        # the longest time one motor stayed at its torque limit (s)
+        "mjx_torque_sat_longest": jnp.max(jnp.where(valid, log.saturated_run, 0)) * rm.dt,
         "mjx_fz_mean_over_mg": jnp.sum(vf * log.force[:, 2]) / jnp.maximum(jnp.sum(vf), 1.0) / weight,
     }
 
 
 METRIC_KEYS = ("mjx_ok", "mjx_fell", "mjx_t_fall", "mjx_cop_err_mean_x", "mjx_cop_err_mean_y", "mjx_cop_err_max_x",
                "mjx_cop_err_max_y", "mjx_slip_max", "mjx_foothold_err_max", "mjx_q_err_max", "mjx_com_err_max",
-               "mjx_torque_sat_share", "mjx_fz_mean_over_mg")
+               "mjx_torque_sat_share", "mjx_torque_sat_longest", "mjx_fz_mean_over_mg")
 
 
 def batch_rollout_fn(rm: RolloutModel):

@@ -17,6 +17,10 @@ in this order, :data:`REASONS`):
   numerical_error           a non-finite number in the plan or its validation
   joint_velocity_limit      max |q_dot| / q_dot_max > 1 on a leg joint (dense samples)
   joint_acceleration_limit  max |q_ddot| / q_ddot_max > 1
+  joint_torque_limit        max |tau| / tau_max > 1 on a motor: the inverse dynamics of the
+                            full model with the contact wrenches the plan implies
+                            (:func:`jaxcam.validate.motion_dynamics`), against the effort limits
+  contact_force             a loaded sole would slip (|f_xy| > mu f_z) or pull (f_z <= 0)
   cop_outside_sole          the multi-body CoP (eq. 6) closer than ``cop_margin`` to a
                             stance-sole edge in single support (or outside it)
   qp_infeasible             a swing QP (eq. 21) certified primal or dual infeasible
@@ -51,8 +55,11 @@ from jaxcam.solvers import Status
 from jaxcam.workers import resolve_workers, worker_pool
 
 REASONS = ("feasible", "ik_unreachable", "numerical_error", "joint_velocity_limit", "joint_acceleration_limit",
-           "cop_outside_sole", "qp_infeasible", "not_converged")
+           "joint_torque_limit", "contact_force", "cop_outside_sole", "qp_infeasible", "not_converged")
 DERIVED = ("step_duration", "ds_share")
+LIMIT_SCALES = ("qd_scale", "qdd_scale", "tau_scale", "mu_scale")
+"""``limits:`` of a sweep YAML: factors on the robot's joint velocity, acceleration
+and torque limits and its friction coefficient (traced: no recompile)."""
 SWEEP_KEYS = {"gait", "robot", "methods", "max_iter", "chunk", "per_interval", "cop_margin", "limits", "grid",
               "points", "tol"}
 
@@ -73,6 +80,8 @@ class SweepConfig:
     cop_margin: float  # m
     qd_scale: float
     qdd_scale: float
+    tau_scale: float
+    mu_scale: float
     tol: float
     rows: tuple[dict, ...]  # one dict of gait-YAML keys per gait (t_ss, t_ds resolved)
     raw: dict  # the YAML as read
@@ -175,11 +184,10 @@ def load_sweep(path: str | os.PathLike) -> SweepConfig:
         return v
 
     limits = cfg.get("limits", {}) or {}
-    if set(limits) - {"qd_scale", "qdd_scale"}:
-        raise SweepConfigError(f"limits.{sorted(set(limits) - {'qd_scale', 'qdd_scale'})[0]}: unknown "
-                               "(known: qd_scale, qdd_scale)")
-    qd_scale = number(limits, "qd_scale", 1.0, 1e-6, "limits.")
-    qdd_scale = number(limits, "qdd_scale", 1.0, 1e-6, "limits.")
+    if set(limits) - set(LIMIT_SCALES):
+        raise SweepConfigError(f"limits.{sorted(set(limits) - set(LIMIT_SCALES))[0]}: unknown "
+                               f"(known: {', '.join(LIMIT_SCALES)})")
+    scales = {k: number(limits, k, 1.0, 1e-6, "limits.") for k in LIMIT_SCALES}
 
     if ("grid" in cfg) == ("points" in cfg):
         raise SweepConfigError("grid / points: give exactly one (a product grid, or an explicit list of gaits)")
@@ -199,7 +207,7 @@ def load_sweep(path: str | os.PathLike) -> SweepConfig:
     return SweepConfig(
         path=str(path), gait=str(gp), robot=str(cfg.get("robot", "talos")), methods=methods,
         max_iter=integer("max_iter", 5, 1), chunk=integer("chunk", 32, 1), per_interval=integer("per_interval", 8, 1),
-        cop_margin=number(cfg, "cop_margin", 0.01, 0.0), qd_scale=qd_scale, qdd_scale=qdd_scale,
+        cop_margin=number(cfg, "cop_margin", 0.01, 0.0), **scales,
         tol=number(cfg, "tol", 1e-5, 0.0), rows=rows, raw=cfg,
     )
 
@@ -229,17 +237,21 @@ def evaluate_gait(model: planner.PlannerModel, p: gait.GaitParams, st: gait.Gait
     met = validate.metrics(model, p, st, m, sole_half)
     ik_ok = jnp.all(cp.dyn.ik_converged) & jnp.all(m.ik_converged)
     finite = jnp.all(jnp.isfinite(m.qpos)) & jnp.all(jnp.isfinite(m.cop)) & jnp.all(jnp.isfinite(cp.delta_e_xy))
-    # the ratios against the limits the sweep asked for (the robot's x qd_scale, qdd_scale)
+    # the ratios against the limits the sweep asked for (the robot's x LIMIT_SCALES)
     qd_ratio = met["qdot_ratio_max"] / settings.qd_scale
     qdd_ratio = met["qddot_ratio_max"] / settings.qdd_scale
     qd_ok = qd_ratio <= 1.0
     qdd_ok = qdd_ratio <= 1.0
+    tau_ratio = met["torque_ratio_max"] / settings.tau_scale
+    mu_ratio = met["friction_ratio_max"] / settings.mu_scale
+    tau_ok = tau_ratio <= 1.0
+    contact_ok = (mu_ratio <= 1.0) & (met["normal_force_min"] > 0.0)
     cop_ok = met["cop_margin_min"] >= cop_margin
     status = cp.qp_status
     qp_infeasible = jnp.any((status == Status.PRIMAL_INFEASIBLE) | (status == Status.DUAL_INFEASIBLE))
     qp_stalled = jnp.any((status == Status.MAX_ITER) | (status == Status.NUMERICAL_ERROR))
     converged = (cp.converged | (method == "baseline")) & ~qp_stalled
-    checks = [~ik_ok, ~finite, ~qd_ok, ~qdd_ok, ~cop_ok, qp_infeasible, ~converged]
+    checks = [~ik_ok, ~finite, ~qd_ok, ~qdd_ok, ~tau_ok, ~contact_ok, ~cop_ok, qp_infeasible, ~converged]
     reason = jnp.int32(0)
     for code in range(len(checks), 0, -1):  # the first failing check wins
         reason = jnp.where(checks[code - 1], code, reason)
@@ -249,6 +261,8 @@ def evaluate_gait(model: planner.PlannerModel, p: gait.GaitParams, st: gait.Gait
         "cop_margin_min": clean(met["cop_margin_min"]),
         "qdot_ratio_max": qd_ratio,
         "qddot_ratio_max": qdd_ratio,
+        "torque_ratio_max": tau_ratio,
+        "friction_ratio_max": mu_ratio,
         "cop_err_mean_x": met["cop_err_mean_x"],
         "cop_err_mean_y": met["cop_err_mean_y"],
         "cop_err_max_x": met["cop_err_max_x"],
@@ -298,7 +312,8 @@ def _executable(key, fn, args):
 
 # --- the sweep runner ------------------------------------------------------------
 
-RESULT_COLUMNS = ["reason", "feasible", "cop_margin_min", "qdot_ratio_max", "qddot_ratio_max", "cop_err_mean_x",
+RESULT_COLUMNS = ["reason", "feasible", "cop_margin_min", "qdot_ratio_max", "qddot_ratio_max", "torque_ratio_max",
+                  "friction_ratio_max", "cop_err_mean_x",
                   "cop_err_mean_y", "cop_err_max_x", "cop_err_max_y", "ik_residual_max", "iterations", "converged",
                   "qp_status_max"]
 TIMING_COLUMNS = ["seconds_per_gait"]
@@ -340,7 +355,7 @@ def _inputs(cfg: SweepConfig):
     """(gait structure, base parameters, traced settings, traced margin) of a sweep."""
     st, _, gcfg = gait.load_gait(cfg.gait)
     base = dict(gcfg.get("params", {}) or {})
-    settings = planner.PlannerSettings(tol=cfg.tol, qd_scale=cfg.qd_scale, qdd_scale=cfg.qdd_scale)
+    settings = planner.PlannerSettings(tol=cfg.tol, **{k: getattr(cfg, k) for k in LIMIT_SCALES})
     settings = jax.tree_util.tree_map(jnp.asarray, settings)
     return st, base, settings, jnp.asarray(cfg.cop_margin)
 
@@ -429,7 +444,7 @@ def run_sweep(cfg: SweepConfig, out: str | os.PathLike, resume: bool = False, pr
     elif parts.is_dir():
         for f in parts.glob("part_*.csv"):
             f.unlink()
-        for stale in ("mjx_table.csv", "mjx_summary.json"):  # rollouts of the old sweep
+        for stale in ("mjx_table.csv", "mjx_summary.json", "mjx_agreement.json"):  # rollouts of the old sweep
             (out / stale).unlink(missing_ok=True)
     parts.mkdir(parents=True, exist_ok=True)
     _write_atomic(manifest_path, json.dumps({"digest": digest, "config": cfg.resolved()}, indent=2, default=str))

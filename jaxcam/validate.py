@@ -8,7 +8,10 @@ sample. From q, q_dot, q_ddot: the CAM rate of the multi-body model
 eq. (6) on the contact plane. The metrics of Section VI / Fig. 4:
 CoP error p_mb - p over single support (mean of |error| and max, x and y),
 the CoP's margin to the stance sole's edges, max |q_dot| / q_dot_max and
-|q_ddot| / q_ddot_max per leg joint, IK residual.
+|q_ddot| / q_ddot_max per leg joint, IK residual. From the inverse dynamics
+of the full model with the contact wrenches the plan implies
+(:func:`motion_dynamics`): max |tau| / tau_max over the motors, the soles'
+friction ratio |f_xy| / (mu f_z) and the least normal force of a loaded sole.
 """
 
 from __future__ import annotations
@@ -19,7 +22,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from jaxcam import dcm, gait
+from jaxcam import dcm, dynamics, gait, kinematics as kin
 from jaxcam.planner import CAMPlan, PlannerModel, cop_on_contact_plane, dynamics_along
 from jaxcam.rotations import rz
 
@@ -80,6 +83,37 @@ def dense_motion_of(model: PlannerModel, p: gait.GaitParams, st: gait.GaitStruct
                        cam_rate, res, ok)
 
 
+class MotionDynamics(NamedTuple):
+    """The dense motion's joint torques and contact wrenches (:mod:`jaxcam.dynamics`)."""
+
+    tau: jax.Array  # (N, nv) generalised forces of the full model; the six base rows are the residual
+    wrench: dynamics.ContactWrenches  # (N, 2, ...) the soles' wrenches, left first
+    friction: jax.Array  # (N, 2) |f_xy| / (mu f_z) of each loaded sole
+
+
+def motion_dynamics(model: PlannerModel, m: DenseMotion) -> MotionDynamics:
+    """Inverse dynamics of the full model along the dense motion with the contact
+    wrenches the plan implies: the centroidal wrench (the planned CoM acceleration,
+    the multi-body CAM rate, the CoP of eq. 6) on the stance sole, split between
+    the soles in double support (:func:`jaxcam.dynamics.contact_wrenches`)."""
+    tree = model.full_tree
+    sites = np.asarray(model.sole_sites_full, dtype=int)
+    bodies = tuple(tree.site_body[i] for i in sites)
+    g = jnp.array([0.0, 0.0, gait.GRAVITY])
+
+    def one(q, v, a, support, x, xdd, cam_rate, cop):
+        fr = kin.forward_kinematics(tree, q)
+        R = fr.site_xmat[sites]
+        yaw = jnp.arctan2(R[:, 1, 0], R[:, 0, 0])  # the sole rectangles' x axes
+        w = dynamics.contact_wrenches(support, x, model.mass * (xdd + g), cam_rate, cop, fr.site_xpos[sites], yaw,
+                                      model.sole_half)
+        ext = dynamics.ExternalWrenches(bodies, w.cop, w.force, w.moment)
+        tau = dynamics.inverse_dynamics_from_frames(tree, fr, v, a, ext)
+        return tau, w, dynamics.friction_ratio(w, model.mu)
+
+    return MotionDynamics(*jax.vmap(one)(m.qpos, m.qvel, m.qacc, m.support, m.com, m.com_acc, m.cam_rate, m.cop))
+
+
 def stance_sole(p: gait.GaitParams, st: gait.GaitStructure, t: jax.Array):
     """Centre (N, 3) and yaw (N,) of the stance sole at times t in single support
     (the foothold the CoP must stay on)."""
@@ -109,7 +143,20 @@ def metrics(model: PlannerModel, p: gait.GaitParams, st: gait.GaitStructure, m: 
     legs = model.leg_dofs_full
     qd_ratio = jnp.max(jnp.abs(m.qvel[:, legs]) / model.qd_max[None], axis=0)
     qdd_ratio = jnp.max(jnp.abs(m.qacc[:, legs]) / model.qdd_max[None], axis=0)
+    md = motion_dynamics(model, m)
+    # over the samples where the motion is finite: a failed motion (IK diverged) keeps
+    # finite margins, its reason code says it failed, and no NaN reaches a reduction
+    ok = jnp.all(jnp.isfinite(md.tau), axis=1) & jnp.all(jnp.isfinite(md.wrench.force), axis=(1, 2))
+    tau_ratio = jnp.max(jnp.where(ok[:, None], jnp.abs(md.tau[:, 6:]) / model.tau_max[None, 6:], 0.0), axis=0)
+    loaded = jnp.any(md.wrench.share > 0.0, axis=1) & ok
     return {
+        "torque_ratio_max": jnp.max(tau_ratio),  # every motor
+        "torque_ratio_per_joint": tau_ratio[legs - 6],
+        "friction_ratio_max": jnp.max(jnp.where(ok[:, None], md.friction, 0.0)),
+        # the centroidal wrench's normal force where a sole is loaded (each sole carries
+        # a share of it, so each is pushed whenever this is positive)
+        "normal_force_min": jnp.min(jnp.where(loaded, jnp.sum(md.wrench.force[:, :, 2], axis=1), jnp.inf)),
+        "base_wrench_residual": jnp.max(jnp.where(ok[:, None], jnp.abs(md.tau[:, :6]), 0.0)),
         "cop_err_mean_x": jnp.sum(w * err[:, 0]) / n,
         "cop_err_mean_y": jnp.sum(w * err[:, 1]) / n,
         "cop_err_max_x": jnp.max(jnp.where(ss, err[:, 0], 0.0)),

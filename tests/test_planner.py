@@ -216,10 +216,13 @@ def test_plan_with_waypoint_only_limits_traces_with_the_paper_sizes(talos):
 
 
 def test_cam_aware_plan_meets_the_acceleration_limit_and_the_cop(talos):
-    """0.3 m steps in 0.7 s: the Section III swing exceeds Talos' 30 rad/s^2 on
-    a leg joint; Algorithm 1 with both switches meets it (checked by IK at the
-    waypoints) and puts the multi-body CoP on the desired one."""
+    """0.3 m steps in 0.7 s: the Section III swing exceeds an acceleration limit
+    of 30 rad/s^2 (a robot YAML's per-joint number; Talos' own limits, derived
+    from its efforts, are far above) on a leg joint; Algorithm 1 with both
+    switches meets it (checked by IK at the waypoints) and puts the
+    multi-body CoP on the desired one."""
     model = planner.planner_model(talos)
+    model = model._replace(qdd_max=jnp.full_like(model.qdd_max, 30.0))
     p = gait.make_params(ST, step_length=0.3, t_ss=0.7, t_ds=0.2, t_settle=0.6, com_height=0.82)
     run = jax.jit(lambda p, method: planner.plan_cam(model, p, ST, method=method, max_iter=5), static_argnums=1)
     ratio = lambda r: np.max(np.abs(np.asarray(r.dyn.qdd[:, model.leg_dofs])) / np.asarray(model.qdd_max))  # noqa: E731

@@ -69,11 +69,20 @@ def test_reason_codes_and_no_nan_leak(straight):
     assert summary["reason_counts"]["baseline"]["ik_unreachable"] == 1
     assert summary["max_feasible_speed"]["baseline"] == pytest.approx(0.25)
 
-    # a velocity limit far below what walking needs: every reachable gait fails on it
-    low = load_sweep(_write(tmp, "low", limits={"qd_scale": 0.1}))
-    run_sweep(low, tmp / "low", progress=False)
-    for r in read_table(tmp / "low" / "table.csv"):
-        assert r["reason"] == ("ik_unreachable" if r["gait_index"] == 1 else "joint_velocity_limit"), r
+    # a velocity limit far below what walking needs: every reachable gait fails on it;
+    # so with effort limits lowered below the torques walking needs, and with a
+    # friction coefficient below the force ratio it needs (no recompile: traced limits)
+    for name, limits, reason in [("low", {"qd_scale": 0.1}, "joint_velocity_limit"),
+                                 ("weak", {"tau_scale": 0.05}, "joint_torque_limit"),
+                                 ("icy", {"mu_scale": 0.02}, "contact_force")]:
+        low = load_sweep(_write(tmp, name, limits=limits))
+        run_sweep(low, tmp / name, progress=False)
+        for r in read_table(tmp / name / "table.csv"):
+            assert r["reason"] == ("ik_unreachable" if r["gait_index"] == 1 else reason), (name, r)
+    for r in rows:  # the default limits: the new margins in the table, finite for the unreachable gait too
+        assert math.isfinite(r["torque_ratio_max"]) and math.isfinite(r["friction_ratio_max"]), r
+        if r["gait_index"] != 1:
+            assert 0.0 < r["torque_ratio_max"] < 1.0 and 0.0 < r["friction_ratio_max"] < 1.0, r
 
 
 def test_table_columns_are_gait_keys_and_rows_replan(straight):

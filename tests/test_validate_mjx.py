@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from jaxcam import cli, rollout
-from jaxcam.mjx_validate import choose_gaits
+from jaxcam.mjx_validate import AGREEMENT, agreement, choose_gaits, format_agreement, mjx_success
 from jaxcam.sweep import collect, read_table
 
 
@@ -25,7 +25,8 @@ def test_validate_writes_the_mjx_columns_and_summary(validated):
     cfg, out, before, code = validated
     assert code == 0
     mjx = read_table(out / "mjx_table.csv")
-    assert list(mjx[0]) == ["gait_index", "method", "sweep_feasible", "plan_ik_ok", *rollout.METRIC_KEYS]
+    assert list(mjx[0]) == ["gait_index", "method", "sweep_feasible", "plan_ik_ok", *rollout.METRIC_KEYS,
+                            "mjx_success"]
     feasible = {(r["gait_index"], r["method"]) for r in before if r["feasible"]}
     gaits = sorted({r["gait_index"] for r in mjx})
     cam_ok = [r for r in before if r["method"] == "cam" and r["feasible"]]
@@ -37,7 +38,13 @@ def test_validate_writes_the_mjx_columns_and_summary(validated):
         assert r["sweep_feasible"] == ((r["gait_index"], r["method"]) in feasible)
         assert r["mjx_ok"] and not r["mjx_fell"], r  # short, slow steps: Talos walks them
         assert 0.99 < r["mjx_fz_mean_over_mg"] < 1.01  # the floor carries the weight on average
-        assert r["mjx_torque_sat_share"] == 0.0
+        assert r["mjx_torque_sat_share"] == 0.0 and r["mjx_torque_sat_longest"] == 0.0
+        assert r["mjx_success"] == mjx_success(r)
+    # the confusion table of the sweep's verdicts against the MJX outcomes
+    agree = json.loads((out / AGREEMENT).read_text())
+    c = agree["per_method"]["cam"]
+    assert c["validated"] == 2 and sum(c[k] for k in c if k.endswith(("_success", "_failure"))) == 2
+    assert c["feasible_success"] == sum(r["mjx_success"] for r in mjx)
     # the physics: the CoP measured from MJX's contact forces deviates from the desired
     # one as the multi-body model of the plan predicted (eq. 6, the sweep's cop_err columns)
     plan = {(r["gait_index"], r["method"]): r for r in before}
@@ -78,3 +85,29 @@ def test_validate_refuses_bad_arguments(tmp_path, capsys):
     assert "--method" in capsys.readouterr().err
     assert cli.main(["validate", str(tmp_path), "--dt", "0.01"]) == 2
     assert "--dt" in capsys.readouterr().err
+
+
+def test_agreement_counts_the_confusion_table():
+    """An MJX success needs standing, foothold within 2 cm, no motor clipped over
+    20 ms and slip within 1 cm; agreement = (feasible and success + infeasible and
+    failure) / validated, per method."""
+    good = {"mjx_ok": True, "mjx_foothold_err_max": 0.019, "mjx_torque_sat_longest": 0.0, "mjx_slip_max": 0.002}
+    assert mjx_success(good)
+    for k, v in [("mjx_ok", False), ("mjx_foothold_err_max", 0.021), ("mjx_torque_sat_longest", 0.022),
+                 ("mjx_slip_max", 0.011)]:
+        assert not mjx_success(good | {k: v}), k
+    rows = [{"method": "cam", "sweep_feasible": f, "mjx_success": ok}
+            for f, ok in [(True, True), (True, True), (True, False), (False, True), (False, False)]]
+    a = agreement(rows, ("cam",))["per_method"]["cam"]
+    assert (a["feasible_success"], a["feasible_failure"], a["infeasible_success"], a["infeasible_failure"]) == (2, 1, 1, 1)
+    assert a["agreement"] == pytest.approx(3 / 5) and a["validated"] == 5
+    assert "agreement 60.0 %" in format_agreement(agreement(rows, ("cam",)))
+
+
+def test_importing_the_rollouts_prints_nothing():
+    """MJX's optional Warp backend is absent here; its import messages stay quiet."""
+    import subprocess
+    import sys
+
+    out = subprocess.run([sys.executable, "-c", "import jaxcam.rollout"], capture_output=True, text=True, check=True)
+    assert out.stdout == "" and "warp" not in out.stderr.lower()

@@ -34,7 +34,12 @@ nominal_posture:
 armature: 0.01
 limits:
   velocity_default: 10.0
-  acceleration_default: 50.0
+  # G1 publishes no acceleration limits: effort / M_jj at the nominal posture
+  # (configs/robots/talos.yaml explains the derivation)
+  acceleration_default: from_effort
   velocity: {}
   acceleration: {}
 default_torque_limit: 50.0
+# Coulomb friction soles-floor: no published value; dry rubber on a hard floor
+# (0.6 to 0.8), as configs/robots/talos.yaml
+friction: 0.7

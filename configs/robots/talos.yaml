@@ -27,9 +27,18 @@ armature: 0.1                          # kg m^2, rotor inertia from the Talos SR
 limits:
   # Velocity limits: the URDF's <limit velocity> (rad/s); here the fallback.
   velocity_default: 5.0
-  # Talos publishes no acceleration limits. 30 rad/s^2 is our documented
-  # default for every joint (an assumption; override per joint below).
-  acceleration_default: 30.0
+  # Talos publishes no acceleration limits. from_effort derives one per joint
+  # from what it does publish: effort / M_jj at the nominal posture (the
+  # URDF's effort limit over the inertia the joint moves, armature included;
+  # legs 64 to 1265 rad/s^2). It bounds what the motor can do at all; the
+  # torques by inverse dynamics against the effort limits decide the rest.
+  # A number (rad/s^2) here or per joint below overrides it.
+  acceleration_default: from_effort
   velocity: {}
   acceleration: {}
-default_torque_limit: 100.0            # N m, where the URDF has no effort limit
+default_torque_limit: 100.0            # N m, where the URDF has no effort limit (Talos: every joint has one)
+# Coulomb friction between the soles and the floor. PAL publishes none for
+# Talos' rubber soles; 0.7 is dry rubber on a hard indoor floor (0.6 to 0.8 is
+# the usual range). The planner checks |f_xy| <= mu f_z with it, and the MJCF's
+# sole and floor geoms carry it, so MJX simulates the same contact.
+friction: 0.7
