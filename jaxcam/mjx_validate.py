@@ -33,9 +33,13 @@ HOLD_SECONDS = 0.5  # the standing hold after each plan (falls after the last st
 
 
 def plan_on_grid(model: planner.PlannerModel, p: gait.GaitParams, st: gait.GaitStructure, method: str,
-                 settings: planner.PlannerSettings, max_iter: int, times: jax.Array):
-    """Algorithm 1 and the dense whole-body motion at ``times`` (clipped to the plan's end)."""
-    cp = planner.plan_cam(model, p, st, method=method, settings=settings, max_iter=max_iter)
+                 settings: planner.PlannerSettings, max_iter: int, per_interval: int, times: jax.Array):
+    """Algorithm 1 as the sweep plans it (its limits held at its ``per_interval``
+    dense samples: the same plan) and the dense whole-body motion at ``times``
+    (clipped to the plan's end)."""
+    from jaxcam.sweep import plan_gaits
+
+    cp, _ = plan_gaits(model, p, st, method, settings, max_iter, per_interval)
     m = validate.dense_motion(model, p, st, cp, jnp.minimum(times, cp.plan.t[-1]))
     ok = jnp.all(cp.dyn.ik_converged) & jnp.all(m.ik_converged)
     return {"qpos": m.qpos, "qvel": m.qvel, "qacc": m.qacc, "support": m.support, "cop_ref": m.cop_ref,
@@ -214,8 +218,7 @@ def validate_sweep(folder: str | Path, n: int = 16, methods: tuple[str, ...] | N
     rm = rollout.rollout_model(robot.mj_model, robot.leg_dof_idx, dt=dt)
     st, _, gcfg = gait.load_gait(cfg.gait)
     base = dict(gcfg.get("params", {}) or {})
-    pset = jax.tree_util.tree_map(jnp.asarray, planner.PlannerSettings(tol=cfg.tol, qd_scale=cfg.qd_scale,
-                                                                         qdd_scale=cfg.qdd_scale))
+    _, _, pset, _ = sweep._inputs(cfg)  # the sweep's planner settings
     params = [gait.make_params(st, **(base | cfg.rows[g])) for g in gaits]
     durations = [float(gait.waypoint_times(p, st)[-1]) for p in params]
     n_plan = int(np.floor(max(durations) / dt + 1e-9)) + 1
@@ -231,7 +234,8 @@ def validate_sweep(folder: str | Path, n: int = 16, methods: tuple[str, ...] | N
         bar = tqdm(total=len(gaits) * len(methods), unit="rollout", dynamic_ncols=True, desc="mjx validate")
     results, kept, plan_s = [], {}, 0.0
     for method in methods:
-        fn = jax.jit(jax.vmap(lambda p, s, _m=method: plan_on_grid(model, p, st, _m, s, cfg.max_iter, times),
+        fn = jax.jit(jax.vmap(lambda p, s, _m=method: plan_on_grid(model, p, st, _m, s, cfg.max_iter,
+                                                                   cfg.per_interval, times),
                               in_axes=(0, None)))
         for i in range(0, len(gaits), batch):
             idx = list(range(i, min(i + batch, len(gaits))))

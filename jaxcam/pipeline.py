@@ -80,9 +80,8 @@ def run_plan(robot, st: gait.GaitStructure, p: gait.GaitParams, method: str = "c
     times = jnp.asarray(dcm.dense_times(p, st, rate_hz))
     s = planner.PlannerSettings() if settings is None else settings
 
-    def full(p, s):
-        cp = planner.plan_cam(model, p, st, method=method, settings=s, max_iter=max_iter, midpoints=midpoints)
-        m = validate.dense_motion(model, p, st, cp, times)
+    def full(p, s):  # the limits held at every 1 kHz sample
+        cp, m = validate.plan_within_limits(model, p, st, method, s, max_iter, lambda p, cp: times, midpoints)
         metrics = validate.metrics(model, p, st, m, half)
         cam_ref = hermite_cam(cp.plan.t, cp.dyn.cam, cp.dyn.cam_rate, times)
         return cp, m, metrics, cam_ref

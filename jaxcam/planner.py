@@ -371,9 +371,14 @@ class PlannerSettings(NamedTuple):
     bounds: swing_qp.SwingBounds = swing_qp.SwingBounds()
     # the swing QPs are flat along some directions of W (x is set to ~1e-1
     # relative at any eps while the cost is optimal to ~1e-4 relative and
-    # the bounds are met to ~1e-3 rad/s): rho 1e-3 and eps 1e-4 solve them in
-    # ~15 iterations instead of ~280 (experiments/benchmarks/bench_qp.py)
-    qp: ADMMSettings = ADMMSettings(rho=1e-3, eps_abs=1e-4, eps_rel=1e-4, max_iter=1000)
+    # the bounds are met to ~1e-3 rad/s): rho 1e-3 solves them in ~15
+    # iterations instead of ~280 (experiments/benchmarks/bench_qp.py). eps
+    # 1e-5, not 1e-4: warm-started from the previous iteration, a QP at 1e-4
+    # stops after its first residual check, so W moves a few ADMM steps per
+    # iteration and the offsets creep (2e-4 m an iteration after 12 on the
+    # sweep gait at 0.3 m in 0.7 s, never within tol 1e-4); at 1e-5 the same
+    # plan is within 1e-4 after 4 iterations
+    qp: ADMMSettings = ADMMSettings(rho=1e-3, eps_abs=1e-5, eps_rel=1e-5, max_iter=1000)
     qd_scale: float = 1.0  # scales q_dot_max (what-if studies, tests)
     qdd_scale: float = 1.0  # scales q_ddot_max
     tau_scale: float = 1.0  # scales the motors' torque limits (the feasibility check, jaxcam.sweep)
@@ -408,13 +413,18 @@ class CAMPlan(NamedTuple):
     delta: jax.Array  # (max_iter,) change per iteration
     delta_history: jax.Array  # (max_iter, n_w, 2) offsets after each iteration (frozen after the last)
     W_history: jax.Array  # (max_iter, n_steps, 3 n_sw, 6)
+    qp: QPSolution  # (n_steps, ...) the last iteration's swing QP solutions (a warm start)
+    limit_scale: jax.Array  # (n_steps, 2, n_leg) the factors on each phase's q_dot, q_ddot bounds
 
 
-def _swing_update(model, p, st, plan, dyn, mid, W, W_def, s: PlannerSettings, cam_ref, cam_rate_ref, warm=None):
+def _swing_update(model, p, st, plan, dyn, mid, W, W_def, s: PlannerSettings, cam_ref, cam_rate_ref, warm=None,
+                  limit_scale=None):
     """Lines 15-18: one QP per swing phase (vmapped over the steps), the new W
     and the CAM rate of eq. (20) predicted by the QP's linear model. ``mid``:
     computeIKwithCMM at the single-support midpoints (more constraint
-    samples), or None (constraints at the waypoints only, as the paper)."""
+    samples), or None (constraints at the waypoints only, as the paper).
+    ``limit_scale`` (n_steps, 2, n_leg): factors on each phase's joint velocity
+    and acceleration bounds (:func:`jaxcam.validate.plan_within_limits`)."""
     idx = swing_phase_indices(st)
     starts = jnp.stack([ph.start for ph in gait.phase_table(p, st) if ph.kind == "ss"])
     sides = np.array([st.swing_side(k) == "right" for k in range(1, st.n_steps + 1)])
@@ -436,22 +446,24 @@ def _swing_update(model, p, st, plan, dyn, mid, W, W_def, s: PlannerSettings, ca
     qdd_max = model.qdd_max * s.qdd_scale * s.limit_backoff
 
     n_leg = model.leg_dofs.shape[0] // 2
+    if limit_scale is None:
+        limit_scale = jnp.ones((st.n_steps, 2, n_leg), plan.t.dtype)
 
-    def one(data_k, mid_k, W_k, Wd_k, floor_k, right, init):
+    def one(data_k, mid_k, W_k, Wd_k, floor_k, right, init, scale_k):
         # (23) on the swing leg's joints (S_q): with CoM, base and stance foot
         # held as tasks, the stance leg's rates do not depend on the swing
         legs = jnp.where(right, jnp.arange(n_leg, 2 * n_leg), jnp.arange(n_leg))
         dofs = jnp.asarray(model.leg_dofs)[legs]
         r = swing_qp.solve_swing_qp(
-            data_k, mid_k, W_k, Wd_k, p.t_ss, floor_k, right, dofs, qd_max[legs], qdd_max[legs], s.weights, s.bounds, s.qp,
-            init,
+            data_k, mid_k, W_k, Wd_k, p.t_ss, floor_k, right, dofs, qd_max[legs] * scale_k[0],
+            qdd_max[legs] * scale_k[1], s.weights, s.bounds, s.qp, init,
         )
         # an unsolved QP leaves the swing as it was; its status is reported
         ok = r.qp.status == Status.SOLVED
         keep = lambda new, old: jnp.where(ok, new, old)  # noqa: E731
         return r._replace(W=keep(r.W, W_k), cam=keep(r.cam, data_k.cam), cam_rate=keep(r.cam_rate, data_k.cam_rate))
 
-    res = jax.vmap(one)(data, mids, W, W_def, floor, jnp.asarray(sides), warm)
+    res = jax.vmap(one)(data, mids, W, W_def, floor, jnp.asarray(sides), warm, limit_scale)
     cam_rate = dyn.cam_rate.at[idx.reshape(-1)].set(res.cam_rate.reshape(-1, 3))
     return res, cam_rate
 
@@ -469,7 +481,7 @@ def _cold_start(st: gait.GaitStructure, n_sw: int, midpoints: bool = True) -> QP
 def plan_cam(model: PlannerModel, p: gait.GaitParams, st: gait.GaitStructure, method: str = "cam",
              settings: PlannerSettings | None = None, max_iter: int = 5, n_sw: int = 5,
              cam_ref: jax.Array | None = None, cam_rate_ref: jax.Array | None = None,
-             midpoints: bool = True) -> CAMPlan:
+             midpoints: bool = True, limit_scale: jax.Array | None = None, init: CAMPlan | None = None) -> CAMPlan:
     """Algorithm 1 (lines 8-21) for one gait; ``method`` in METHODS (static).
 
     ``midpoints`` (static): the swing QP's joint and Cartesian limits at the
@@ -477,7 +489,11 @@ def plan_cam(model: PlannerModel, p: gait.GaitParams, st: gait.GaitStructure, me
     (computeIKwithCMM there too: 55 samples an iteration on the paper's
     timing case instead of 30; limits at the waypoints alone let the swing
     exceed them between waypoints, see :mod:`jaxcam.swing_qp`); False: at
-    the eCMP waypoints only, as the paper (Sec. V-B, eqs. 17, 22, 23)."""
+    the eCMP waypoints only, as the paper (Sec. V-B, eqs. 17, 22, 23).
+    ``limit_scale`` (n_steps, 2, n_leg): factors on each swing phase's joint
+    velocity (row 0) and acceleration (row 1) bounds, default ones; ``init``:
+    a plan whose offsets, swing waypoints and QP solutions start the loop (a
+    warm start; the fixed point is the same to the tolerance)."""
     if method not in METHODS:
         raise ValueError(f"method = {method!r}: allowed {', '.join(METHODS)}")
     s = PlannerSettings() if settings is None else settings
@@ -489,6 +505,8 @@ def plan_cam(model: PlannerModel, p: gait.GaitParams, st: gait.GaitStructure, me
     cam_ref = L_ref if cam_ref is None else cam_ref
     cam_rate_ref = Ld_ref if cam_rate_ref is None else cam_rate_ref
     W0 = default_swing_waypoints(p, st, n_sw)
+    n_leg = model.leg_dofs.shape[0] // 2
+    scale = jnp.ones((st.n_steps, 2, n_leg)) if limit_scale is None else limit_scale
 
     def T(x, theta):
         delta, W, warm = x
@@ -499,7 +517,7 @@ def plan_cam(model: PlannerModel, p: gait.GaitParams, st: gait.GaitStructure, me
             else:
                 dyn, mid = waypoint_dynamics(model, p, st, plan, W), None
             # lines 15-18; each QP warm-started from its solution of the previous iteration
-            res, cam_rate = _swing_update(model, p, st, plan, dyn, mid, W, W0, s, cam_ref, cam_rate_ref, warm)
+            res, cam_rate = _swing_update(model, p, st, plan, dyn, mid, W, W0, s, cam_ref, cam_rate_ref, warm, scale)
             W_new, status, its, warm = res.W, res.qp.status, res.qp.iterations, res.qp
         else:
             dyn = waypoint_dynamics(model, p, st, plan, W)  # lines 11-14
@@ -514,8 +532,10 @@ def plan_cam(model: PlannerModel, p: gait.GaitParams, st: gait.GaitStructure, me
         return jnp.max(jnp.abs(a[1] - b[1]))
 
     fp = FixedPointIteration(T, max_iter=n_iter, distance=distance, keep_history=True)
-    res = fp.run((jnp.zeros((n_w, 2)), W0, _cold_start(st, n_sw, midpoints)), None, s.tol)
-    delta, W, _ = res.x
+    x0 = (jnp.zeros((n_w, 2)), W0, _cold_start(st, n_sw, midpoints)) if init is None else (
+        init.delta_e_xy, init.W, init.qp)
+    res = fp.run(x0, None, s.tol)
+    delta, W, qp_last = res.x
     plan = dcm.plan_dcm(p, st, delta)
     dyn = waypoint_dynamics(model, p, st, plan, W)
     cam_rate_model, status, its = res.aux
@@ -523,4 +543,4 @@ def plan_cam(model: PlannerModel, p: gait.GaitParams, st: gait.GaitStructure, me
         cam_rate_model = dyn.cam_rate
     d_hist, W_hist, _ = res.history
     return CAMPlan(delta, W, plan, dyn, cam_rate_model, status, its, res.iterations, res.converged, res.delta,
-                   d_hist, W_hist)
+                   d_hist, W_hist, qp_last, scale)

@@ -57,9 +57,11 @@ from jaxcam.workers import resolve_workers, worker_pool
 REASONS = ("feasible", "ik_unreachable", "numerical_error", "joint_velocity_limit", "joint_acceleration_limit",
            "joint_torque_limit", "contact_force", "cop_outside_sole", "qp_infeasible", "not_converged")
 DERIVED = ("step_duration", "ds_share")
-LIMIT_SCALES = ("qd_scale", "qdd_scale", "tau_scale", "mu_scale")
+LIMIT_SCALES = ("qd_scale", "qdd_scale", "tau_scale", "mu_scale", "limit_backoff")
 """``limits:`` of a sweep YAML: factors on the robot's joint velocity, acceleration
-and torque limits and its friction coefficient (traced: no recompile)."""
+and torque limits and its friction coefficient, and the share of the joint limits
+the swing QP is given at its samples (``limit_backoff``, default 0.98); all traced:
+no recompile."""
 SWEEP_KEYS = {"gait", "robot", "methods", "max_iter", "chunk", "per_interval", "cop_margin", "limits", "grid",
               "points", "tol"}
 
@@ -82,6 +84,7 @@ class SweepConfig:
     qdd_scale: float
     tau_scale: float
     mu_scale: float
+    limit_backoff: float
     tol: float
     rows: tuple[dict, ...]  # one dict of gait-YAML keys per gait (t_ss, t_ds resolved)
     raw: dict  # the YAML as read
@@ -187,7 +190,9 @@ def load_sweep(path: str | os.PathLike) -> SweepConfig:
     if set(limits) - set(LIMIT_SCALES):
         raise SweepConfigError(f"limits.{sorted(set(limits) - set(LIMIT_SCALES))[0]}: unknown "
                                f"(known: {', '.join(LIMIT_SCALES)})")
-    scales = {k: number(limits, k, 1.0, 1e-6, "limits.") for k in LIMIT_SCALES}
+    scales = {k: number(limits, k, getattr(planner.PlannerSettings(), k), 1e-6, "limits.") for k in LIMIT_SCALES}
+    if scales["limit_backoff"] > 1.0:
+        raise SweepConfigError(f"limits.limit_backoff: {scales['limit_backoff']} is outside the allowed range (0, 1]")
 
     if ("grid" in cfg) == ("points" in cfg):
         raise SweepConfigError("grid / points: give exactly one (a product grid, or an explicit list of gaits)")
@@ -227,13 +232,20 @@ def gait_batch(st: gait.GaitStructure, base: dict, rows: list[dict]) -> gait.Gai
 # --- per-gait evaluation (jittable, vmapped over a chunk) ----------------------
 
 
-def evaluate_gait(model: planner.PlannerModel, p: gait.GaitParams, st: gait.GaitStructure, method: str,
-                  settings: planner.PlannerSettings, max_iter: int, per_interval: int, sole_half: np.ndarray,
-                  cop_margin) -> dict[str, jax.Array]:
-    """Plan one gait with ``method``, validate it densely, give its reason code and margins."""
-    cp = planner.plan_cam(model, p, st, method=method, settings=settings, max_iter=max_iter)
-    times = validate.interval_times(cp.plan.t, per_interval)
-    m = validate.dense_motion(model, p, st, cp, times)
+def plan_gaits(model: planner.PlannerModel, p: gait.GaitParams, st: gait.GaitStructure, method: str,
+               settings: planner.PlannerSettings, max_iter: int, per_interval: int, batched: bool = False):
+    """Algorithm 1 for one gait (a chunk with ``batched``), the limits held at the
+    ``per_interval`` dense samples (:func:`jaxcam.validate.plan_within_limits`):
+    (plan, dense motion)."""
+    return validate.plan_within_limits(model, p, st, method, settings, max_iter,
+                                       lambda p, cp: validate.interval_times(cp.plan.t, per_interval),
+                                       batched=batched)
+
+
+def verdict(model: planner.PlannerModel, p: gait.GaitParams, st: gait.GaitStructure, method: str,
+            settings: planner.PlannerSettings, cp: planner.CAMPlan, m: validate.DenseMotion, sole_half: np.ndarray,
+            cop_margin) -> dict[str, jax.Array]:
+    """One gait's reason code (:data:`REASONS`) and margins from its plan and dense motion."""
     met = validate.metrics(model, p, st, m, sole_half)
     ik_ok = jnp.all(cp.dyn.ik_converged) & jnp.all(m.ik_converged)
     finite = jnp.all(jnp.isfinite(m.qpos)) & jnp.all(jnp.isfinite(m.cop)) & jnp.all(jnp.isfinite(cp.delta_e_xy))
@@ -269,6 +281,8 @@ def evaluate_gait(model: planner.PlannerModel, p: gait.GaitParams, st: gait.Gait
         "cop_err_max_y": met["cop_err_max_y"],
         "ik_residual_max": jnp.maximum(met["ik_residual_max"], jnp.max(cp.dyn.ik_residual)),
         "iterations": cp.iterations,
+        # the least factor plan_within_limits put on a swing QP's joint bound (1: none needed)
+        "limit_scale_min": jnp.min(cp.limit_scale),
         "converged": converged,  # the baseline has nothing to iterate
         "qp_status_max": jnp.max(status),
     }
@@ -292,10 +306,11 @@ def chunk_fn(robot_name: str, gait_file: str, method: str, cfg: SweepConfig):
         model = planner.planner_model(robot, structured=False)  # chunks of ~16: latency-bound (README)
         half = sole_half_sizes(robot)
 
-        def one(p, settings, margin):
-            return evaluate_gait(model, p, st, method, settings, cfg.max_iter, cfg.per_interval, half, margin)
+        def chunk(pb, settings, margin):
+            cp, m = plan_gaits(model, pb, st, method, settings, cfg.max_iter, cfg.per_interval, batched=True)
+            return jax.vmap(lambda p, cp, m: verdict(model, p, st, method, settings, cp, m, half, margin))(pb, cp, m)
 
-        _COMPILED[key] = jax.jit(jax.vmap(one, in_axes=(0, None, None)))
+        _COMPILED[key] = jax.jit(chunk)
     return key, _COMPILED[key]
 
 
@@ -315,7 +330,7 @@ def _executable(key, fn, args):
 RESULT_COLUMNS = ["reason", "feasible", "cop_margin_min", "qdot_ratio_max", "qddot_ratio_max", "torque_ratio_max",
                   "friction_ratio_max", "cop_err_mean_x",
                   "cop_err_mean_y", "cop_err_max_x", "cop_err_max_y", "ik_residual_max", "iterations", "converged",
-                  "qp_status_max"]
+                  "qp_status_max", "limit_scale_min"]
 TIMING_COLUMNS = ["seconds_per_gait"]
 
 

@@ -22,9 +22,10 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from jaxcam import dcm, dynamics, gait, kinematics as kin
+from jaxcam import dcm, dynamics, gait, kinematics as kin, planner
 from jaxcam.planner import CAMPlan, PlannerModel, cop_on_contact_plane, dynamics_along
 from jaxcam.rotations import rz
+from jaxcam.solvers import Status
 
 
 class DenseMotion(NamedTuple):
@@ -169,3 +170,73 @@ def metrics(model: PlannerModel, p: gait.GaitParams, st: gait.GaitStructure, m: 
         "ik_residual_max": jnp.max(m.ik_residual),
         "ik_converged": jnp.all(m.ik_converged),
     }
+
+
+# --- the limits held at every sample -----------------------------------------------
+
+LIMIT_SAFETY = 0.99
+"""A phase whose swing overshoots a limit between the QP's samples is planned
+again with that joint's bound times ``LIMIT_SAFETY / overshoot``."""
+
+
+def limit_overshoot(model: PlannerModel, p: gait.GaitParams, st: gait.GaitStructure, m: DenseMotion,
+                    s: planner.PlannerSettings) -> jax.Array:
+    """(n_steps, 2, n_leg): over each swing phase's dense samples, the peak |q_dot|
+    (row 0) and |q_ddot| (row 1) of each joint of the swing leg, over its limit
+    (the robot's, times ``qd_scale`` / ``qdd_scale``): above 1 where the motion
+    breaks a limit that the swing QP of that phase held at its samples only."""
+    starts = jnp.stack([ph.start for ph in gait.phase_table(p, st) if ph.kind == "ss"])
+    inside = (m.t[None] >= starts[:, None]) & (m.t[None] <= starts[:, None] + p.t_ss)  # (n_steps, N)
+    n_leg = model.leg_dofs.shape[0] // 2
+    side = np.array([st.swing_side(k) == "right" for k in range(1, st.n_steps + 1)], dtype=int)
+    dofs = model.leg_dofs_full.reshape(2, n_leg)[side]  # (n_steps, n_leg) static
+    lim = jnp.stack([model.qd_max.reshape(2, n_leg)[side] * s.qd_scale,
+                     model.qdd_max.reshape(2, n_leg)[side] * s.qdd_scale], axis=1)  # (n_steps, 2, n_leg)
+
+    def peak(x):  # (N, nv) -> (n_steps, n_leg)
+        v = jnp.abs(jnp.moveaxis(x[:, dofs], 0, 1))  # (n_steps, N, n_leg)
+        return jnp.max(jnp.where(inside[..., None], v, 0.0), axis=1)
+
+    return jnp.stack([peak(m.qvel), peak(m.qacc)], axis=1) / lim
+
+
+def plan_within_limits(model: PlannerModel, p: gait.GaitParams, st: gait.GaitStructure, method: str,
+                       s: planner.PlannerSettings, max_iter: int, times_of, midpoints: bool = True,
+                       batched: bool = False, rounds: int = 1) -> tuple[CAMPlan, DenseMotion]:
+    """Algorithm 1 and its dense motion at ``times_of(p, cp)``, with the joint limits
+    held at every dense sample, not only at the swing QP's.
+
+    The QP meets the limits at its samples; between them a swing may overshoot
+    (:func:`limit_overshoot`). Where a gait's QPs solved and its motion
+    overshoots, each offending phase and joint gets its bound scaled by
+    ``LIMIT_SAFETY / overshoot`` and the gait is planned again from its
+    converged plan (``rounds`` times at most). ``batched``: ``p`` has a leading
+    batch axis (the sweep's chunks); the re-plan then runs only when some
+    member needs it (one ``lax.cond`` on the whole batch)."""
+    vm = jax.vmap if batched else (lambda f: f)
+
+    def plan_dense(p, scale, init):
+        cp = planner.plan_cam(model, p, st, method=method, settings=s, max_iter=max_iter, midpoints=midpoints,
+                              limit_scale=scale, init=init)
+        return cp, dense_motion(model, p, st, cp, times_of(p, cp))
+
+    cp, m = vm(lambda p: plan_dense(p, None, None))(p)
+    if method not in ("swing", "cam"):  # no swing QP: nothing to hold
+        return cp, m
+    for _ in range(rounds):
+        over = vm(lambda p, m: limit_overshoot(model, p, st, m, s))(p, m)
+        need = jnp.any(over > 1.0, axis=(-3, -2, -1)) & jnp.all(cp.qp_status == Status.SOLVED, axis=-1)
+        scale = jnp.where((over > 1.0) & need[..., None, None, None],
+                          cp.limit_scale * LIMIT_SAFETY / jnp.where(over > 1.0, over, 1.0), cp.limit_scale)
+
+        def again(args, scale=scale, need=need):
+            cp, m = args
+            cp2, m2 = vm(plan_dense)(p, scale, cp)
+            cp2 = cp2._replace(iterations=cp2.iterations + cp.iterations)
+
+            def pick(a, b):
+                return jnp.where(need.reshape(need.shape + (1,) * (a.ndim - need.ndim)), a, b)
+            return jax.tree_util.tree_map(pick, (cp2, m2), (cp, m))
+
+        cp, m = jax.lax.cond(jnp.any(need), again, lambda a: a, (cp, m))
+    return cp, m

@@ -79,6 +79,17 @@ def test_reason_codes_and_no_nan_leak(straight):
         run_sweep(low, tmp / name, progress=False)
         for r in read_table(tmp / name / "table.csv"):
             assert r["reason"] == ("ik_unreachable" if r["gait_index"] == 1 else reason), (name, r)
+    # the limits held at every dense sample: with velocity limits the swing QP must
+    # meet and no backoff, the QP's samples alone let the swing overshoot between
+    # them; plan_within_limits tightens those bounds, so a gait whose QPs solved
+    # meets the limits at all the sweep's dense samples
+    tight = load_sweep(_write(tmp, "tight", limits={"qd_scale": 0.21, "limit_backoff": 1.0}))
+    run_sweep(tight, tmp / "tight", progress=False)
+    cam = [r for r in read_table(tmp / "tight" / "table.csv") if r["method"] == "cam" and r["gait_index"] != 1]
+    assert any(r["limit_scale_min"] < 1.0 for r in cam), cam  # the re-plan acted
+    for r in cam:
+        if r["qp_status_max"] == 1:
+            assert r["qdot_ratio_max"] <= 1.0 and r["qddot_ratio_max"] <= 1.0, r
     for r in rows:  # the default limits: the new margins in the table, finite for the unreachable gait too
         assert math.isfinite(r["torque_ratio_max"]) and math.isfinite(r["friction_ratio_max"]), r
         if r["gait_index"] != 1:
@@ -128,6 +139,9 @@ def test_cli_sweep_prints_the_summary(straight, capsys):
     ({"methods": ["fast"]}, "methods: 'fast'"),
     ({"chunk": 0}, "chunk: 0 must be an integer >= 1"),
     ({"points": [{"step_duration": 0.9, "ds_share": 1.5}]}, "ds_share: 1.5 is outside"),
+    ({"limits": {"tau_scale": -1}}, r"limits.tau_scale: -1.0 must be >= 1e-06"),
+    ({"limits": {"limit_backoff": 1.5}}, r"limits.limit_backoff: 1.5 is outside the allowed range \(0, 1\]"),
+    ({"limits": {"effort": 2}}, "limits.effort: unknown"),
 ])
 def test_bad_sweep_configs_are_refused_with_the_field(tmp_path, over, match, capsys):
     p = _write(tmp_path, "bad", **over)
