@@ -377,8 +377,10 @@ class PlannerSettings(NamedTuple):
     # stops after its first residual check, so W moves a few ADMM steps per
     # iteration and the offsets creep (2e-4 m an iteration after 12 on the
     # sweep gait at 0.3 m in 0.7 s, never within tol 1e-4); at 1e-5 the same
-    # plan is within 1e-4 after 4 iterations
-    qp: ADMMSettings = ADMMSettings(rho=1e-3, eps_abs=1e-5, eps_rel=1e-5, max_iter=1000)
+    # plan is within 1e-4 after 4 iterations. max_iter 4000: QPs whose joint
+    # limits bind need up to ~1000 iterations at 1e-5 (1.7 -> 5.6 s for three
+    # tiny gaits at 0.21 x Talos' velocity limits; unbound ones stay at 5 to 30)
+    qp: ADMMSettings = ADMMSettings(rho=1e-3, eps_abs=1e-5, eps_rel=1e-5, max_iter=4000)
     qd_scale: float = 1.0  # scales q_dot_max (what-if studies, tests)
     qdd_scale: float = 1.0  # scales q_ddot_max
     tau_scale: float = 1.0  # scales the motors' torque limits (the feasibility check, jaxcam.sweep)
@@ -478,10 +480,30 @@ def _cold_start(st: gait.GaitStructure, n_sw: int, midpoints: bool = True) -> QP
     return QPSolution(z(n), z(m), z(m), jnp.zeros((st.n_steps, m), jnp.int8), i, i, z(), z())
 
 
+class PlanStart(NamedTuple):
+    """Where Algorithm 1's loop starts: offsets, swing waypoints, QP solutions."""
+
+    delta_e_xy: jax.Array  # (n_w, 2)
+    W: jax.Array  # (n_steps, 3 n_sw, 6)
+    qp: QPSolution
+
+    @staticmethod
+    def cold(model: PlannerModel, p: gait.GaitParams, st: gait.GaitStructure, n_sw: int = 5,
+             midpoints: bool = True) -> "PlanStart":
+        """Iteration 0: no offsets, the Section III swing, zero QP iterates."""
+        return PlanStart(jnp.zeros((st.n_waypoints, 2)), default_swing_waypoints(p, st, n_sw),
+                         _cold_start(st, n_sw, midpoints))
+
+    @staticmethod
+    def of(cp: "CAMPlan") -> "PlanStart":
+        """A converged plan's state: a warm start for a nearby problem."""
+        return PlanStart(cp.delta_e_xy, cp.W, cp.qp)
+
+
 def plan_cam(model: PlannerModel, p: gait.GaitParams, st: gait.GaitStructure, method: str = "cam",
              settings: PlannerSettings | None = None, max_iter: int = 5, n_sw: int = 5,
              cam_ref: jax.Array | None = None, cam_rate_ref: jax.Array | None = None,
-             midpoints: bool = True, limit_scale: jax.Array | None = None, init: CAMPlan | None = None) -> CAMPlan:
+             midpoints: bool = True, limit_scale: jax.Array | None = None, start: PlanStart | None = None) -> CAMPlan:
     """Algorithm 1 (lines 8-21) for one gait; ``method`` in METHODS (static).
 
     ``midpoints`` (static): the swing QP's joint and Cartesian limits at the
@@ -491,9 +513,10 @@ def plan_cam(model: PlannerModel, p: gait.GaitParams, st: gait.GaitStructure, me
     exceed them between waypoints, see :mod:`jaxcam.swing_qp`); False: at
     the eCMP waypoints only, as the paper (Sec. V-B, eqs. 17, 22, 23).
     ``limit_scale`` (n_steps, 2, n_leg): factors on each swing phase's joint
-    velocity (row 0) and acceleration (row 1) bounds, default ones; ``init``:
-    a plan whose offsets, swing waypoints and QP solutions start the loop (a
-    warm start; the fixed point is the same to the tolerance)."""
+    velocity (row 0) and acceleration (row 1) bounds, default ones;
+    ``start``: where the loop starts (:class:`PlanStart`; default
+    ``PlanStart.cold``, iteration 0; a converged plan's is a warm start, the
+    fixed point is the same to the tolerance)."""
     if method not in METHODS:
         raise ValueError(f"method = {method!r}: allowed {', '.join(METHODS)}")
     s = PlannerSettings() if settings is None else settings
@@ -532,9 +555,8 @@ def plan_cam(model: PlannerModel, p: gait.GaitParams, st: gait.GaitStructure, me
         return jnp.max(jnp.abs(a[1] - b[1]))
 
     fp = FixedPointIteration(T, max_iter=n_iter, distance=distance, keep_history=True)
-    x0 = (jnp.zeros((n_w, 2)), W0, _cold_start(st, n_sw, midpoints)) if init is None else (
-        init.delta_e_xy, init.W, init.qp)
-    res = fp.run(x0, None, s.tol)
+    start = PlanStart.cold(model, p, st, n_sw, midpoints) if start is None else start
+    res = fp.run(tuple(start), None, s.tol)
     delta, W, qp_last = res.x
     plan = dcm.plan_dcm(p, st, delta)
     dyn = waypoint_dynamics(model, p, st, plan, W)

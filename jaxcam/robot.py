@@ -36,6 +36,12 @@ from jaxcam.kinematics import KinTree, kin_tree_from_mj_model
 CONFIG_DIR = Path(__file__).resolve().parent.parent / "configs"
 ROBOT_CONFIG_DIR = CONFIG_DIR / "robots"
 SIDES = ("left", "right")
+CONTACT_SOLREF = (0.005, 1.0)
+"""MuJoCo solref (time constant s, damping ratio) of the soles' and the floor's
+contacts: rubber soles on a hard floor, stiffer than MuJoCo's default 0.02 s
+(2.5 steps of the rollouts' 2 ms, above MuJoCo's stability bound of two). At
+0.02 s a loaded sole creeps: on the sweep gait at 0.3 m in 0.7 s (CAM-aware)
+the soles slid 17 mm over the walk in MJX, 5.7 mm at 0.005 s."""
 
 
 class RobotConfigError(ValueError):
@@ -330,6 +336,7 @@ def _build_spec(cfg: dict, path: Path) -> tuple[mujoco.MjSpec, str, list[Foot]]:
             conaffinity=0,
             condim=3,
             friction=[friction, 0.005, 0.0001],
+            solref=list(CONTACT_SOLREF),
             mass=0.0,
             density=0.0,
         )
@@ -338,6 +345,7 @@ def _build_spec(cfg: dict, path: Path) -> tuple[mujoco.MjSpec, str, list[Foot]]:
     spec.worldbody.add_geom(
         name="floor", type=mujoco.mjtGeom.mjGEOM_PLANE, size=[0, 0, 0.05], contype=0, conaffinity=1,
         friction=[friction, 0.005, 0.0001],  # MuJoCo takes the larger of two geoms' coefficients: both mu
+        solref=list(CONTACT_SOLREF),
     )
     armature = float(cfg.get("armature", 0.0))
     if armature < 0:

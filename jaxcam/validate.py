@@ -202,7 +202,7 @@ def limit_overshoot(model: PlannerModel, p: gait.GaitParams, st: gait.GaitStruct
 
 def plan_within_limits(model: PlannerModel, p: gait.GaitParams, st: gait.GaitStructure, method: str,
                        s: planner.PlannerSettings, max_iter: int, times_of, midpoints: bool = True,
-                       batched: bool = False, rounds: int = 1) -> tuple[CAMPlan, DenseMotion]:
+                       batched: bool = False, rounds: int = 2) -> tuple[CAMPlan, DenseMotion]:
     """Algorithm 1 and its dense motion at ``times_of(p, cp)``, with the joint limits
     held at every dense sample, not only at the swing QP's.
 
@@ -210,33 +210,42 @@ def plan_within_limits(model: PlannerModel, p: gait.GaitParams, st: gait.GaitStr
     (:func:`limit_overshoot`). Where a gait's QPs solved and its motion
     overshoots, each offending phase and joint gets its bound scaled by
     ``LIMIT_SAFETY / overshoot`` and the gait is planned again from its
-    converged plan (``rounds`` times at most). ``batched``: ``p`` has a leading
-    batch axis (the sweep's chunks); the re-plan then runs only when some
-    member needs it (one ``lax.cond`` on the whole batch)."""
+    converged plan (``rounds`` times at most; ``iterations`` counts them all).
+    One ``while_loop`` holds the plan (traced once); ``batched``: ``p`` has a
+    leading batch axis (the sweep's chunks), and a further round runs only
+    when some member needs it."""
     vm = jax.vmap if batched else (lambda f: f)
 
-    def plan_dense(p, scale, init):
+    def plan_dense(p, scale, start):
         cp = planner.plan_cam(model, p, st, method=method, settings=s, max_iter=max_iter, midpoints=midpoints,
-                              limit_scale=scale, init=init)
+                              limit_scale=scale, start=start)
         return cp, dense_motion(model, p, st, cp, times_of(p, cp))
 
-    cp, m = vm(lambda p: plan_dense(p, None, None))(p)
+    cold = vm(lambda p: planner.PlanStart.cold(model, p, st, midpoints=midpoints))(p)
+    n_leg = model.leg_dofs.shape[0] // 2
+    ones = jnp.ones(cold.delta_e_xy.shape[:-2] + (st.n_steps, 2, n_leg), cold.W.dtype)
     if method not in ("swing", "cam"):  # no swing QP: nothing to hold
-        return cp, m
-    for _ in range(rounds):
+        return vm(plan_dense)(p, ones, cold)
+
+    def pick(take, a, b):
+        return jax.tree_util.tree_map(lambda x, y: jnp.where(take.reshape(take.shape + (1,) * (x.ndim - take.ndim)),
+                                                             x, y), a, b)
+
+    def body(c):
+        r, start, scale, cp, m, need, its = c
+        cp_n, m_n = vm(plan_dense)(p, scale, start)
+        cp, m = pick(need, (cp_n, m_n), (cp, m))
+        its = its + jnp.where(need, cp_n.iterations, 0)
         over = vm(lambda p, m: limit_overshoot(model, p, st, m, s))(p, m)
-        need = jnp.any(over > 1.0, axis=(-3, -2, -1)) & jnp.all(cp.qp_status == Status.SOLVED, axis=-1)
-        scale = jnp.where((over > 1.0) & need[..., None, None, None],
-                          cp.limit_scale * LIMIT_SAFETY / jnp.where(over > 1.0, over, 1.0), cp.limit_scale)
+        solved = jnp.all(cp.qp_status == Status.SOLVED, axis=-1)
+        need = jnp.any(over > 1.0, axis=(-3, -2, -1)) & solved & (r < rounds)
+        bad = (over > 1.0) & need[..., None, None, None]
+        scale = jnp.where(bad, scale * LIMIT_SAFETY / jnp.where(bad, over, 1.0), scale)
+        return r + 1, planner.PlanStart.of(cp), scale, cp, m, need, its
 
-        def again(args, scale=scale, need=need):
-            cp, m = args
-            cp2, m2 = vm(plan_dense)(p, scale, cp)
-            cp2 = cp2._replace(iterations=cp2.iterations + cp.iterations)
-
-            def pick(a, b):
-                return jnp.where(need.reshape(need.shape + (1,) * (a.ndim - need.ndim)), a, b)
-            return jax.tree_util.tree_map(pick, (cp2, m2), (cp, m))
-
-        cp, m = jax.lax.cond(jnp.any(need), again, lambda a: a, (cp, m))
-    return cp, m
+    shapes = jax.eval_shape(vm(plan_dense), p, ones, cold)
+    cp0, m0 = jax.tree_util.tree_map(lambda a: jnp.zeros(a.shape, a.dtype), shapes)
+    need0 = jnp.ones(ones.shape[:-3], bool)
+    c0 = (0, cold, ones, cp0, m0, need0, jnp.zeros(ones.shape[:-3], jnp.int32))
+    _, _, _, cp, m, _, its = jax.lax.while_loop(lambda c: jnp.any(c[5]), body, c0)
+    return cp._replace(iterations=its), m
