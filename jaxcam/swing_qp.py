@@ -64,10 +64,19 @@ class SwingWeights(NamedTuple):
 
 
 class SwingBounds(NamedTuple):
-    """Cartesian box (22) around the default swing, per coordinate (traced)."""
+    """Cartesian box (22) around the default swing, per coordinate (traced).
+
+    The box narrows towards lift-off and touch-down: its half-widths are
+    scaled by ``min(1, taper sin(pi tau / T_sw))``, so the optimised swing
+    leaves and meets the ground as the default one does (at the last
+    constraint sample of a 16-interval phase, tau / T_sw = 0.97, within 19 %
+    of the box). A box of full width up to the end let the CAM-aware swing
+    reach its foothold late and low: in MJX the sole met the floor short of it.
+    """
 
     below: jax.Array = (0.10, 0.10, 0.02, 0.15, 0.15, 0.15)  # m / rad the swing may go below the default
     above: jax.Array = (0.10, 0.10, 0.05, 0.15, 0.15, 0.15)  # and above
+    taper: jax.Array = 2.0  # the box's full width from sin(pi tau / T_sw) = 1 / taper on
 
 
 class PhaseData(NamedTuple):
@@ -192,8 +201,9 @@ def build_swing_qp(data: PhaseData, mid: PhaseData | None, W: jax.Array, W_defau
            - jnp.einsum("nij,nj->ni", G, samples["sd"]) - jnp.einsum("nij,nj->ni", H, samples["s"]))
     # Cartesian box (22) around the default swing, sole above the floor
     X_def = rows_s[0] @ W_default
-    lo = X_def - jnp.asarray(bounds.below, W.dtype)
-    hi = X_def + jnp.asarray(bounds.above, W.dtype)
+    width = jnp.minimum(1.0, bounds.taper * jnp.sin(jnp.pi * tau_s / T_sw))[:, None]  # narrow at both ends
+    lo = X_def - width * jnp.asarray(bounds.below, W.dtype)
+    hi = X_def + width * jnp.asarray(bounds.above, W.dtype)
     lo = lo.at[:, 2].set(jnp.maximum(lo[:, 2], floor_z))
     n_s, n_l = c_v.shape
     # the rows [Cartesian; q_dot; q_ddot] as a structured operator (never the dense matrix)

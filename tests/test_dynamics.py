@@ -159,3 +159,19 @@ def test_acceleration_limits_derived_from_efforts(robot):
     np.testing.assert_allclose(robot.qacc_max[legs], efforts / np.diag(M)[legs], rtol=1e-12)
     assert np.all(np.isinf(robot.effort_max[:6]))
     assert robot.friction == 0.7 and np.all(m.geom_friction[:, 0] == 0.7)  # the soles and the floor
+
+
+def test_inverse_dynamics_batched_equals_looped_without_recompiling(talos):
+    rng = np.random.default_rng(11)
+    states = [random_state(talos, rng) for _ in range(3)]
+    Q = np.stack([q for q, _ in states])
+    V = np.stack([v for _, v in states])
+    A = rng.normal(0.0, 3.0, V.shape)
+    fn = jax.jit(jax.vmap(lambda q, v, a: dynamics.inverse_dynamics(talos.kin, q, v, a)))
+    out = np.asarray(fn(Q, V, A))
+    for i in range(3):
+        np.testing.assert_allclose(out[i], dynamics.inverse_dynamics(talos.kin, Q[i], V[i], A[i]), rtol=1e-13,
+                                   atol=1e-10)
+    n = fn._cache_size()
+    fn(Q, 2.0 * V, A)
+    assert fn._cache_size() == n

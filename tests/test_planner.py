@@ -203,6 +203,28 @@ def test_waypoint_only_qp_is_the_midpoint_qp_without_the_midpoint_rows():
     np.testing.assert_allclose(qp_w.u, qp_m.u[keep], rtol=1e-14, atol=1e-14)
 
 
+def test_cartesian_box_narrows_to_the_default_swing_at_lift_off_and_touch_down():
+    """(22)'s box around the default swing: half-widths x min(1, taper sin(pi tau / T)),
+    full mid-swing, closing on the default pose at both ends (the floor bound aside)."""
+    rng = np.random.default_rng(1)
+    n_p, nv, n_sw, T = 9, 18, 5, 0.7
+    r = lambda *shape: jnp.asarray(rng.normal(size=shape))  # noqa: E731
+    tau = np.linspace(0.0, T, n_p)
+    data = swing_qp.PhaseData(tau=jnp.asarray(tau), J_inv=r(n_p, nv, nv), J_dot=r(n_p, nv, nv), A_l=r(n_p, 3, nv),
+                              A_l_dot=r(n_p, 3, nv), qd=r(n_p, nv), qdd=r(n_p, nv), cam=r(n_p, 3),
+                              cam_rate=r(n_p, 3), cam_ref=r(n_p, 3), cam_rate_ref=r(n_p, 3))
+    W = 0.05 * r(3 * n_sw, 6)
+    bounds = swing_qp.SwingBounds()
+    qp, _ = swing_qp.build_swing_qp(data, None, W, W, T, -1.0, True, jnp.arange(12, 18), jnp.full(6, 5.0),
+                                    jnp.full(6, 30.0), swing_qp.SwingWeights(), bounds)
+    n_s = n_p - 2
+    width = (np.asarray(qp.u) - np.asarray(qp.l))[: n_s * 6].reshape(n_s, 6)
+    s = np.minimum(1.0, bounds.taper * np.sin(np.pi * tau[1:-1] / T))[:, None]
+    full = np.asarray(bounds.below) + np.asarray(bounds.above)
+    np.testing.assert_allclose(width, s * full, rtol=1e-12)
+    assert s[0, 0] < 1.0 and s[-1, 0] < 1.0 and s[n_s // 2, 0] == 1.0
+
+
 def test_plan_with_waypoint_only_limits_traces_with_the_paper_sizes(talos):
     """plan_cam(midpoints=False) traces (its cold QP start has the QP's sizes:
     a while loop refuses a carry that changes shape) with the interior
