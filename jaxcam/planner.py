@@ -378,8 +378,8 @@ class PlannerSettings(NamedTuple):
     # iteration and the offsets creep (2e-4 m an iteration after 12 on the
     # sweep gait at 0.3 m in 0.7 s, never within tol 1e-4); at 1e-5 the same
     # plan is within 1e-4 after 4 iterations. max_iter 4000: QPs whose joint
-    # limits bind need up to ~1000 iterations at 1e-5 (1.7 -> 5.6 s for three
-    # tiny gaits at 0.21 x Talos' velocity limits; unbound ones stay at 5 to 30)
+    # limits bind need up to ~1000 iterations at 1e-5 (unbound ones 5 to 30;
+    # experiments/benchmarks/README.md)
     qp: ADMMSettings = ADMMSettings(rho=1e-3, eps_abs=1e-5, eps_rel=1e-5, max_iter=4000)
     qd_scale: float = 1.0  # scales q_dot_max (what-if studies, tests)
     qdd_scale: float = 1.0  # scales q_ddot_max
