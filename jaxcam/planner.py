@@ -523,7 +523,6 @@ def plan_cam(model: PlannerModel, p: gait.GaitParams, st: gait.GaitStructure, me
     use_swing = method in ("swing", "cam")
     use_offsets = method in ("ecmp", "cam")
     n_iter = 0 if method == "baseline" else max_iter
-    n_w = st.n_waypoints
     L_ref, Ld_ref = gait.cam_waypoints(st)
     cam_ref = L_ref if cam_ref is None else cam_ref
     cam_rate_ref = Ld_ref if cam_rate_ref is None else cam_rate_ref
