@@ -113,6 +113,13 @@ def swing_steps(st: gait.GaitStructure) -> dict[str, list[int]]:
     return out
 
 
+def swing_phases(p: gait.GaitParams, st: gait.GaitStructure) -> tuple[jax.Array, np.ndarray]:
+    """Each step's swing phase: its lift-off time (n_steps,) and whether the right
+    foot swings (n_steps,) bool, static."""
+    starts = jnp.stack([ph.start for ph in gait.phase_table(p, st) if ph.kind == "ss"])
+    return starts, np.array([st.swing_side(k) == "right" for k in range(1, st.n_steps + 1)])
+
+
 def default_swing_waypoints(p: gait.GaitParams, st: gait.GaitStructure, n_sw: int = 5) -> jax.Array:
     """(n_steps, 3 n_sw, 6) Section III swing waypoints: step k moves F_{k-2} to F_k."""
     fs = gait.footsteps(p, st)
@@ -428,8 +435,7 @@ def _swing_update(model, p, st, plan, dyn, mid, W, W_def, s: PlannerSettings, ca
     ``limit_scale`` (n_steps, 2, n_leg): factors on each phase's joint velocity
     and acceleration bounds (:func:`jaxcam.validate.plan_within_limits`)."""
     idx = swing_phase_indices(st)
-    starts = jnp.stack([ph.start for ph in gait.phase_table(p, st) if ph.kind == "ss"])
-    sides = np.array([st.swing_side(k) == "right" for k in range(1, st.n_steps + 1)])
+    starts, sides = swing_phases(p, st)
     fs = gait.footsteps(p, st)
     floor = jnp.minimum(fs.pos[:-2, 2], fs.pos[2:, 2])  # lower of the two footholds of each step
     take = lambda a: a[idx]  # noqa: E731

@@ -291,7 +291,7 @@ def _load_spec(path: Path) -> tuple[mujoco.MjSpec, str]:
     return spec, text
 
 
-def _build_spec(cfg: dict, path: Path) -> tuple[mujoco.MjSpec, str, list[Foot]]:
+def _build_spec(cfg: dict, path: Path, friction: float) -> tuple[mujoco.MjSpec, str, list[Foot]]:
     spec, text = _load_spec(path)
     names = {b.name for b in spec.bodies}
     root_name = _require(cfg, "root_body", "")
@@ -310,7 +310,6 @@ def _build_spec(cfg: dict, path: Path) -> tuple[mujoco.MjSpec, str, list[Foot]]:
     for m in list(spec.meshes):
         spec.delete(m)
 
-    friction = contact_friction(cfg)
     feet_cfg = _require(cfg, "feet", "")
     feet = []
     for side in SIDES:
@@ -390,7 +389,8 @@ def robot_from_config(cfg: dict, yaml_dir: Path | str = ".") -> Robot:
     yaml_dir = Path(yaml_dir)
     name = str(_require(cfg, "name", ""))
     path, srdf = _model_file(cfg, yaml_dir)
-    spec, text, feet = _build_spec(cfg, path)
+    friction = contact_friction(cfg)
+    spec, text, feet = _build_spec(cfg, path, friction)
     model0 = spec.compile()
     _add_motors(spec, model0, float(cfg.get("default_torque_limit", 100.0)))
     spec.compile()
@@ -502,7 +502,7 @@ def robot_from_config(cfg: dict, yaml_dir: Path | str = ".") -> Robot:
         qvel_max=qvel_max,
         qacc_max=qacc_max,
         effort_max=effort_max,
-        friction=contact_friction(cfg),
+        friction=friction,
         source=str(path),
         config=cfg,
         _spec_xml=xml,

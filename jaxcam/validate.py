@@ -185,10 +185,10 @@ def limit_overshoot(model: PlannerModel, p: gait.GaitParams, st: gait.GaitStruct
     (row 0) and |q_ddot| (row 1) of each joint of the swing leg, over its limit
     (the robot's, times ``qd_scale`` / ``qdd_scale``): above 1 where the motion
     breaks a limit that the swing QP of that phase held at its samples only."""
-    starts = jnp.stack([ph.start for ph in gait.phase_table(p, st) if ph.kind == "ss"])
+    starts, right = planner.swing_phases(p, st)
     inside = (m.t[None] >= starts[:, None]) & (m.t[None] <= starts[:, None] + p.t_ss)  # (n_steps, N)
     n_leg = model.leg_dofs.shape[0] // 2
-    side = np.array([st.swing_side(k) == "right" for k in range(1, st.n_steps + 1)], dtype=int)
+    side = right.astype(int)
     dofs = model.leg_dofs_full.reshape(2, n_leg)[side]  # (n_steps, n_leg) static
     lim = jnp.stack([model.qd_max.reshape(2, n_leg)[side] * s.qd_scale,
                      model.qdd_max.reshape(2, n_leg)[side] * s.qdd_scale], axis=1)  # (n_steps, 2, n_leg)
