@@ -64,19 +64,30 @@ class SwingWeights(NamedTuple):
 
 
 class SwingBounds(NamedTuple):
-    """Cartesian box (22) around the default swing, per coordinate (traced).
+    """Cartesian box (22) around the default swing, per coordinate and sample (traced).
 
-    The box narrows towards lift-off and touch-down: its half-widths are
-    scaled by ``min(1, taper sin(pi tau / T_sw))``, so the optimised swing
-    leaves and meets the ground as the default one does (at the last
-    constraint sample of a 16-interval phase, tau / T_sw = 0.97, within 19 %
-    of the box). A box of full width up to the end let the CAM-aware swing
-    reach its foothold late and low: in MJX the sole met the floor short of it.
+    Three shapes make the box, each at every constraint sample tau:
+
+    - the half-widths ``below`` / ``above``, scaled by
+      ``min(1, taper sin(pi tau / T_sw))``: the box narrows towards lift-off
+      and touch-down, so the optimised swing leaves and meets the ground as the
+      default one does;
+    - z: never below the default swing (``below[2] = 0``). The default's
+      height profile (apex ``swing_height``) is the minimum clearance the paper
+      gives (22) for;
+    - x, y: within ``landing`` times the default sole's clearance (its height
+      above the line from lift-off to touch-down) of the default: a landing
+      cone, so the sole is over its foothold before it comes down.
+
+    Without the last two the CAM-aware swing met the floor late and low: on
+    Talos in MJX, 0.35 to 0.45 m steps touched down ~70 ms early, 3 cm short
+    of the foothold (issue 18's note has the study).
     """
 
-    below: jax.Array = (0.10, 0.10, 0.02, 0.15, 0.15, 0.15)  # m / rad the swing may go below the default
+    below: jax.Array = (0.10, 0.10, 0.0, 0.15, 0.15, 0.15)  # m / rad the swing may go below the default
     above: jax.Array = (0.10, 0.10, 0.05, 0.15, 0.15, 0.15)  # and above
     taper: jax.Array = 2.0  # the box's full width from sin(pi tau / T_sw) = 1 / taper on
+    landing: jax.Array = 0.5  # x, y half-width at most landing x the default sole's clearance
 
 
 class PhaseData(NamedTuple):
@@ -199,11 +210,16 @@ def build_swing_qp(data: PhaseData, mid: PhaseData | None, W: jax.Array, W_defau
     c_a = (jnp.einsum("nij,nj->ni", GM, cAs) + jnp.einsum("nij,nj->ni", G, samples["edr"])
            + jnp.einsum("nij,nj->ni", HM, cVs) + samples["qdd"]
            - jnp.einsum("nij,nj->ni", G, samples["sd"]) - jnp.einsum("nij,nj->ni", H, samples["s"]))
-    # Cartesian box (22) around the default swing, sole above the floor
+    # Cartesian box (22) around the default swing (SwingBounds), sole above the floor
     X_def = rows_s[0] @ W_default
     width = jnp.minimum(1.0, bounds.taper * jnp.sin(jnp.pi * tau_s / T_sw))[:, None]  # narrow at both ends
     lo = X_def - width * jnp.asarray(bounds.below, W.dtype)
     hi = X_def + width * jnp.asarray(bounds.above, W.dtype)
+    z_ends = W_default[0, 2] + (W_default[-3, 2] - W_default[0, 2]) * tau_s / T_sw  # the line lift-off to touch-down
+    clear = jnp.maximum(X_def[:, 2] - z_ends, 0.0)
+    half_xy = bounds.landing * clear[:, None]
+    lo = lo.at[:, :2].set(jnp.maximum(lo[:, :2], X_def[:, :2] - half_xy))
+    hi = hi.at[:, :2].set(jnp.minimum(hi[:, :2], X_def[:, :2] + half_xy))
     lo = lo.at[:, 2].set(jnp.maximum(lo[:, 2], floor_z))
     n_s, n_l = c_v.shape
     # the rows [Cartesian; q_dot; q_ddot] as a structured operator (never the dense matrix)

@@ -115,15 +115,19 @@ def test_vmap_equals_loop_and_forward_derivative_matches_finite_differences(talo
         res = planner.plan_cam(model, q, ST, method="ecmp", max_iter=1)
         return jnp.sum(res.dyn.cam_rate**2), res.delta_e_xy
 
-    f = jax.jit(score)
+    def score_and_slope(step_length):  # the value and its forward-mode derivative in one compile
+        (s, e), (ds, _) = jax.jvp(score, (step_length,), (jnp.ones_like(step_length),))
+        return s, e, ds
+
+    f = jax.jit(score_and_slope)
     lengths = jnp.array([0.15, 0.25])
-    vs, ve = jax.jit(jax.vmap(score))(lengths)
+    vs, ve, _ = jax.jit(jax.vmap(score_and_slope))(lengths)
     for i in range(2):
-        s, e = f(lengths[i])
+        s, e, _ = f(lengths[i])
         np.testing.assert_allclose(vs[i], s, rtol=1e-10)
         np.testing.assert_allclose(ve[i], e, atol=1e-12)
     # forward mode through IK, CMM and the DCM closed form against central differences
-    g = jax.jit(jax.jacfwd(lambda L: score(L)[0]))(0.2)
+    g = f(0.2)[2]
     h = 1e-5
     fd = (f(0.2 + h)[0] - f(0.2 - h)[0]) / (2 * h)
     np.testing.assert_allclose(g, fd, rtol=1e-5)
@@ -204,25 +208,51 @@ def test_waypoint_only_qp_is_the_midpoint_qp_without_the_midpoint_rows():
 
 
 def test_cartesian_box_narrows_to_the_default_swing_at_lift_off_and_touch_down():
-    """(22)'s box around the default swing: half-widths x min(1, taper sin(pi tau / T)),
-    full mid-swing, closing on the default pose at both ends (the floor bound aside)."""
+    """(22)'s box around the default swing (SwingBounds): the angles' half-widths
+    x min(1, taper sin(pi tau / T)), full mid-swing; z from the default's height
+    (the minimum clearance) up; x, y within landing x the default's clearance
+    (a landing cone); all closing on the default pose at both ends."""
+    from jaxcam import swing
+
     rng = np.random.default_rng(1)
-    n_p, nv, n_sw, T = 9, 18, 5, 0.7
+    n_p, nv, n_sw, T = 17, 18, 5, 0.7
     r = lambda *shape: jnp.asarray(rng.normal(size=shape))  # noqa: E731
     tau = np.linspace(0.0, T, n_p)
     data = swing_qp.PhaseData(tau=jnp.asarray(tau), J_inv=r(n_p, nv, nv), J_dot=r(n_p, nv, nv), A_l=r(n_p, 3, nv),
                               A_l_dot=r(n_p, 3, nv), qd=r(n_p, nv), qdd=r(n_p, nv), cam=r(n_p, 3),
                               cam_rate=r(n_p, 3), cam_ref=r(n_p, 3), cam_rate_ref=r(n_p, 3))
-    W = 0.05 * r(3 * n_sw, 6)
+    # a 0.6 m stride onto a 4 cm step, 5 cm apex above the higher foothold
+    W_def = swing.initial_waypoints(jnp.array([0.0, -0.085, 0.0]), jnp.array([0.6, -0.085, 0.04]), 0.0, 0.0, 0.05,
+                                    T, n_sw)
+    W = W_def + 0.01 * r(3 * n_sw, 6) * swing.interior_mask(n_sw)[:, None]  # the same lift-off and touch-down
     bounds = swing_qp.SwingBounds()
-    qp, _ = swing_qp.build_swing_qp(data, None, W, W, T, -1.0, True, jnp.arange(12, 18), jnp.full(6, 5.0),
+    qp, _ = swing_qp.build_swing_qp(data, None, W, W_def, T, 0.0, True, jnp.arange(12, 18), jnp.full(6, 5.0),
                                     jnp.full(6, 30.0), swing_qp.SwingWeights(), bounds)
     n_s = n_p - 2
-    width = (np.asarray(qp.u) - np.asarray(qp.l))[: n_s * 6].reshape(n_s, 6)
-    s = np.minimum(1.0, bounds.taper * np.sin(np.pi * tau[1:-1] / T))[:, None]
-    full = np.asarray(bounds.below) + np.asarray(bounds.above)
-    np.testing.assert_allclose(width, s * full, rtol=1e-12)
-    assert s[0, 0] < 1.0 and s[-1, 0] < 1.0 and s[n_s // 2, 0] == 1.0
+    A = np.asarray(qp.A.dense())[: n_s * 6]
+    interior = swing.interior_mask(n_sw)
+    # the Cartesian rows' bounds as absolute poses: add back the fixed knots' share
+    P_rows = np.asarray(swing.sample_matrices(jnp.asarray(tau[1:-1]), swing.knot_times(T, n_sw))[0])
+    fixed = (P_rows[:, ~interior] @ np.asarray(W_def)[~interior]).reshape(-1)
+    lo = (np.asarray(qp.l)[: n_s * 6] + fixed).reshape(n_s, 6)
+    hi = (np.asarray(qp.u)[: n_s * 6] + fixed).reshape(n_s, 6)
+    X_def = P_rows @ np.asarray(W_def)
+    np.testing.assert_allclose(A @ np.asarray(W_def)[interior].reshape(-1) + fixed, X_def.reshape(-1), atol=1e-12)
+    s = np.minimum(1.0, bounds.taper * np.sin(np.pi * tau[1:-1] / T))
+    assert s[0] < 1.0 and s[-1] < 1.0 and s[n_s // 2] == 1.0
+    below, above = np.asarray(bounds.below), np.asarray(bounds.above)
+    np.testing.assert_allclose(lo[:, 3:], X_def[:, 3:] - s[:, None] * below[3:], atol=1e-12)
+    np.testing.assert_allclose(hi[:, 3:], X_def[:, 3:] + s[:, None] * above[3:], atol=1e-12)
+    np.testing.assert_allclose(lo[:, 2], X_def[:, 2], atol=1e-12)  # never below the default swing
+    np.testing.assert_allclose(hi[:, 2], X_def[:, 2] + s * above[2], atol=1e-12)
+    # above the line from lift-off to touch-down (none, so x, y held to the default, where the
+    # default rises slower than the line towards the higher foothold)
+    clear = np.maximum(X_def[:, 2] - 0.04 * tau[1:-1] / T, 0.0)
+    assert clear[0] == 0.0 and np.all(clear[1:] > 0) and clear[-1] < 0.005
+    half = np.minimum(s[:, None] * below[:2], bounds.landing * clear[:, None])
+    np.testing.assert_allclose(X_def[:, :2] - lo[:, :2], half, atol=1e-12)
+    np.testing.assert_allclose(hi[:, :2] - X_def[:, :2], np.minimum(s[:, None] * above[:2], half), atol=1e-12)
+    assert np.max(half[[0, -1]]) < 0.003  # over the foothold before it comes down
 
 
 def test_plan_with_waypoint_only_limits_traces_with_the_paper_sizes(talos):

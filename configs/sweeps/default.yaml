@@ -4,14 +4,14 @@
 gait: ../gaits/sweep_walk.yaml   # relative to this file
 robot: talos
 methods: [baseline, cam]
-max_iter: 6          # Algorithm 1 iterations at most
+max_iter: 10         # Algorithm 1 iterations at most (the frontier's fixed points need up to 9)
 tol: 1.0e-4          # m, |Delta E_k+1 - Delta E_k|_inf (line 21)
 chunk: 16            # gaits per compiled batch (bounded memory, one compile)
 per_interval: 8      # dense validation samples per waypoint interval (~5 ms)
-cop_margin: 0.01     # m, the multi-body CoP must stay this far inside the stance sole
+cop_margin: 0.0      # m, the multi-body CoP must stay this far inside the stance sole (0: the sole's edge, the limit itself)
 limits:
   qd_scale: 1.0      # x the robot's joint velocity limits
-  qdd_scale: 1.0     # x its joint acceleration limits (Talos: 30 rad/s^2, an assumption: configs/robots/talos.yaml)
+  qdd_scale: 1.0     # x its joint acceleration limits (Talos publishes none: effort / M_jj, configs/robots/talos.yaml)
 grid:                # a product grid over gait-YAML keys (plus step_duration, ds_share)
   step_length: {start: 0.10, stop: 0.45, num: 8}     # m
   step_duration: {start: 0.6, stop: 1.1, num: 6}     # s, t_ss + t_ds

@@ -4,11 +4,11 @@
 gait: ../gaits/sweep_walk.yaml
 robot: talos
 methods: [baseline, cam]
-max_iter: 6
+max_iter: 10
 tol: 1.0e-4
 chunk: 64
 per_interval: 8
-cop_margin: 0.01
+cop_margin: 0.0
 limits:
   qd_scale: 1.0
   qdd_scale: 1.0
