@@ -1,6 +1,7 @@
 """jaxcam: CAM-aware 3D-DCM planning (Schuller et al., RA-L 2026) in JAX.
 
-jaxcam works in float64: importing it enables ``jax_enable_x64``.
+jaxcam works in float64: importing it enables ``jax_enable_x64``. Importing
+it also switches on the persistent compilation cache (:mod:`jaxcam.cache`).
 """
 
 import os
@@ -18,6 +19,10 @@ if _FLAG not in os.environ.get("XLA_FLAGS", ""):
 import jax  # noqa: E402
 
 jax.config.update("jax_enable_x64", True)
+
+from jaxcam import cache as _cache  # noqa: E402
+
+CACHE_DIR = _cache.configure()  # the persistent compilation cache (jaxcam.cache; JAXCAM_CACHE_DIR=off: none)
 
 from jaxcam.robot import Robot, RobotConfigError, builtin_robot_names, load_robot  # noqa: E402
 from jaxcam import centroidal as _centroidal  # noqa: E402

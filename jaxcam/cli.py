@@ -201,6 +201,7 @@ def _cmd_sweep(args) -> int:
     print(f"{s['n_rows']} rows ({s['n_gaits']} gaits x {len(cfg.methods)} methods"
           f"{'' if s['complete'] else ', incomplete'}); max feasible speed: {best}"
           + (f"; {rate:.2f} gaits/s steady on {s['workers']} worker process(es), compile {s['compile_seconds']:.0f} s"
+             f", wall {s['wall_seconds']:.0f} s"
              if rate else "")
           + f"; wrote {Path(out) / 'table.csv'}, {paths[0]}")
     return 0
@@ -320,11 +321,11 @@ def build_parser() -> argparse.ArgumentParser:
     sw = sub.add_parser("sweep", help="speed-feasibility sweep of a gait grid, baseline and CAM-aware")
     sw.add_argument("sweep", help="sweep YAML, e.g. configs/sweeps/default.yaml")
     sw.add_argument("--out", help="output folder (default results/sweep_<name>)")
-    sw.add_argument("--resume", action="store_true", help="skip the chunks already written in --out")
+    sw.add_argument("--resume", action="store_true", help="skip the chunks (per method) already written in --out")
     sw.add_argument("--no-progress", action="store_true", help="no progress bar")
     sw.add_argument("--workers", type=int, default=0,
-                    help="worker processes, one pinned per core, each computing whole chunks (0: one per core when "
-                         "each gets 4 chunks or more, else this process alone)")
+                    help="worker processes, one pinned per core, each computing whole chunks of one method "
+                         "(0: one per core; 1: this process alone)")
     sw.add_argument("--json", action="store_true", help="print summary.json's content")
     sw.set_defaults(func=_cmd_sweep)
     pt = sub.add_parser("plot", help="redraw the maps of a sweep folder")

@@ -40,6 +40,7 @@ import hashlib
 import itertools
 import json
 import os
+import re
 import time
 from pathlib import Path
 from typing import Any
@@ -212,7 +213,7 @@ def load_sweep(path: str | os.PathLike) -> SweepConfig:
     return SweepConfig(
         path=str(path), gait=str(gp), robot=str(cfg.get("robot", "talos")), methods=methods,
         max_iter=integer("max_iter", 5, 1), chunk=integer("chunk", 32, 1), per_interval=integer("per_interval", 8, 1),
-        cop_margin=number(cfg, "cop_margin", 0.01, 0.0), **scales,
+        cop_margin=number(cfg, "cop_margin", 0.0, 0.0), **scales,
         tol=number(cfg, "tol", 1e-5, 0.0), rows=rows, raw=cfg,
     )
 
@@ -315,13 +316,20 @@ def chunk_fn(robot_name: str, gait_file: str, method: str, cfg: SweepConfig):
 
 
 def _executable(key, fn, args):
-    """AOT-compiled ``fn`` for these argument shapes, cached (compile seconds, 0 when cached)."""
+    """AOT-compiled ``fn`` for these argument shapes, kept in this process
+    (compile seconds spent now, 0 when kept). Compiling holds a machine-wide
+    lock on the program (:func:`jaxcam.cache.compile_lock`): a worker that
+    needs an executable another is compiling waits and loads it from the
+    persistent cache."""
+    from jaxcam.cache import compile_lock
+
     shapes = jax.tree_util.tree_map(lambda a: (a.shape, str(a.dtype)), args)
     k = (key, str(shapes))
     if k in _COMPILED:
         return _COMPILED[k], 0.0
     t0 = time.perf_counter()
-    _COMPILED[k] = fn.lower(*args).compile()
+    with compile_lock(repr(k)):
+        _COMPILED[k] = fn.lower(*args).compile()
     return _COMPILED[k], time.perf_counter() - t0
 
 
@@ -379,73 +387,84 @@ def _chunk_indices(cfg: SweepConfig, c: int) -> list[int]:
     return list(range(c * cfg.chunk, min(len(cfg.rows), (c + 1) * cfg.chunk)))
 
 
-def _compiled(cfg: SweepConfig, inputs):
-    """({method: executable} for the sweep's chunk shape, compile seconds spent now);
-    ``inputs`` = :func:`_inputs` (cfg)."""
+PART_RE = re.compile(r"part_(\d{5})_([a-z]+)\.csv")
+
+
+def part_path(parts: str | os.PathLike, c: int, method: str) -> Path:
+    """The file of chunk ``c`` planned by ``method`` (one task of the sweep)."""
+    return Path(parts) / f"part_{c:05d}_{method}.csv"
+
+
+def _method_executable(cfg: SweepConfig, inputs, method: str):
+    """(executable of ``method`` for the sweep's chunk shape, compile seconds spent now)."""
     st, base, settings, margin = inputs
     pb0 = gait_batch(st, base, [cfg.rows[0]] * cfg.chunk)
-    compiled, compile_s = {}, 0.0
-    for m in cfg.methods:
-        compiled[m], dt = _executable(*chunk_fn(cfg.robot, cfg.gait, m, cfg), (pb0, settings, margin))
-        compile_s += dt
-    return compiled, compile_s
+    return _executable(*chunk_fn(cfg.robot, cfg.gait, method, cfg), (pb0, settings, margin))
 
 
-def compute_chunk(cfg: SweepConfig, c: int, parts: str | os.PathLike) -> tuple[int, int, float, float]:
-    """Plan and validate chunk ``c`` for every method and write ``parts/part_c.csv``
+def compute_part(cfg: SweepConfig, c: int, method: str, parts: str | os.PathLike) -> tuple[int, str, int, float, float]:
+    """Plan and validate chunk ``c`` with ``method`` and write its part file
     (atomically). Runs in this process or in a worker (:mod:`jaxcam.workers`);
-    the executables are compiled on first use in a process and kept.
-    Returns (c, gaits in it, compute seconds, compile seconds spent)."""
+    the executable is compiled (or loaded from the persistent cache) on first
+    use in a process and kept. Returns (c, method, gaits, compute seconds,
+    compile seconds spent)."""
     inputs = _inputs(cfg)
     st, base, settings, margin = inputs
-    compiled, compile_s = _compiled(cfg, inputs)
+    exe, compile_s = _method_executable(cfg, inputs, method)
     idx = _chunk_indices(cfg, c)
     rows_c = [cfg.rows[i] for i in idx]
     padded = rows_c + [rows_c[-1]] * (cfg.chunk - len(rows_c))  # fixed shape: one compile
     pb = gait_batch(st, base, padded)
     pcols = param_columns(cfg)
+    t0 = time.perf_counter()
+    res = jax.device_get(jax.block_until_ready(exe(pb, settings, margin)))
+    dt = time.perf_counter() - t0
     out_rows = []
-    t_chunk = time.perf_counter()
-    for method in cfg.methods:
-        t0 = time.perf_counter()
-        res = jax.device_get(jax.block_until_ready(compiled[method](pb, settings, margin)))
-        dt = time.perf_counter() - t0
-        for j, i in enumerate(idx):
-            full = base | cfg.rows[i]
-            T = float(full["t_ss"]) + float(full["t_ds"])
-            L = float(np.mean(np.asarray(full["step_length"], float)))
-            r = {"gait_index": i, "method": method, "step_duration": T, "speed": L / T,
-                 "seconds_per_gait": dt / len(idx)}
-            for k in pcols:
-                r[k] = float(np.mean(np.asarray(full[k], float)))
-            for k, v in res.items():
-                r[k] = v[j].item()
-            r["reason"] = REASONS[int(res["reason"][j])]
-            r["feasible"] = int(res["reason"][j]) == 0
-            out_rows.append(r)
-    compute_s = time.perf_counter() - t_chunk
-    out_rows.sort(key=lambda r: (r["gait_index"], cfg.methods.index(r["method"])))
-    _write_atomic(Path(parts) / f"part_{c:05d}.csv", _rows_text(table_columns(cfg), out_rows))
-    return c, len(idx), compute_s, compile_s
+    for j, i in enumerate(idx):
+        full = base | cfg.rows[i]
+        T = float(full["t_ss"]) + float(full["t_ds"])
+        L = float(np.mean(np.asarray(full["step_length"], float)))
+        r = {"gait_index": i, "method": method, "step_duration": T, "speed": L / T, "seconds_per_gait": dt / len(idx)}
+        for k in pcols:
+            r[k] = float(np.mean(np.asarray(full[k], float)))
+        for k, v in res.items():
+            r[k] = v[j].item()
+        r["reason"] = REASONS[int(res["reason"][j])]
+        r["feasible"] = int(res["reason"][j]) == 0
+        out_rows.append(r)
+    _write_atomic(part_path(parts, c, method), _rows_text(table_columns(cfg), out_rows))
+    return c, method, len(idx), dt, compile_s
 
 
-CHUNKS_PER_WORKER = 4
-"""``workers`` 0 starts worker processes only when each gets this many chunks."""
+def task_order(chunks: list[int], methods: tuple[str, ...]) -> list[tuple[int, str]]:
+    """The (chunk, method) tasks in the order workers take them: the first chunk
+    of each method first, the costliest method (Algorithm 1's) ahead, so that
+    the workers compile different methods side by side; then every chunk of
+    the cheaper methods, which a worker finishes while the costly executable
+    is still compiling elsewhere; then the rest of the costly ones."""
+    cost = {"baseline": 0, "ecmp": 1, "swing": 2, "cam": 3}
+    ms = sorted(methods, key=lambda m: -cost.get(m, 3))
+    if not chunks:
+        return []
+    head = [(chunks[0], m) for m in ms]
+    rest = [(c, m) for m in reversed(ms) for c in chunks[1:]]
+    return head + rest
 
 
 def run_sweep(cfg: SweepConfig, out: str | os.PathLike, resume: bool = False, progress: bool = True,
               max_chunks: int | None = None, workers: int = 1) -> dict:
     """Run (or resume) the sweep into ``out``; returns the summary (also summary.json).
 
-    ``max_chunks`` computes at most that many new chunks (an interruption on
-    purpose, for tests); the table and summary then cover what exists.
-    ``workers`` > 1 hands the chunks to that many worker processes, one
-    pinned to each core (:mod:`jaxcam.workers`); each writes the parts it
-    finishes, so the table is the same and an interruption keeps every
-    finished chunk. ``workers`` 0: one per core when each gets at least
-    :data:`CHUNKS_PER_WORKER` chunks, else this process alone (every worker
-    compiles for itself, ~1 min for two methods on Talos, about what it
-    computes in 4 chunks of 16 gaits).
+    The work is one task per chunk and method (:func:`task_order`), each
+    written to its own part file when it finishes, so an interruption keeps
+    every finished task and ``resume`` computes only the missing ones.
+    ``max_chunks`` computes the tasks of at most that many new chunks (an
+    interruption on purpose, for tests); the table and summary then cover
+    what exists. ``workers`` > 1 hands the tasks to that many worker
+    processes, one pinned to each core (:mod:`jaxcam.workers`): the table is
+    the same. ``workers`` 0: one per core (at most one per task). Workers
+    share the persistent compilation cache, and an executable is compiled by
+    one of them while any other that needs it waits (:func:`_executable`).
     """
     out = Path(out)
     parts = out / "parts"
@@ -466,27 +485,31 @@ def run_sweep(cfg: SweepConfig, out: str | os.PathLike, resume: bool = False, pr
 
     n = len(cfg.rows)
     n_chunks = -(-n // cfg.chunk)
-    todo = [c for c in range(n_chunks) if not (resume and (parts / f"part_{c:05d}.csv").is_file())]
+    missing = [(c, m) for c in range(n_chunks) for m in cfg.methods
+               if not (resume and part_path(parts, c, m).is_file())]
+    chunks = sorted({c for c, _ in missing})
     if max_chunks is not None:
-        todo = todo[:max_chunks]
-    if workers == 0:
-        workers = max(1, min(resolve_workers(0), len(todo) // CHUNKS_PER_WORKER))
-    workers = min(resolve_workers(workers), max(len(todo), 1))
+        chunks = chunks[:max_chunks]
+    todo = [t for t in task_order(chunks, cfg.methods) if t in set(missing)]
+    workers = resolve_workers(workers)
+    workers = min(workers, max(len(todo), 1))
     t_start = time.perf_counter()
     bar = None
     if progress:
         from tqdm import tqdm
 
-        finished = sum(len(_chunk_indices(cfg, c)) for c in range(n_chunks) if c not in todo)
-        bar = tqdm(total=n, initial=finished, unit="gait", dynamic_ncols=True,
+        total = n * len(cfg.methods)
+        done = total - sum(len(_chunk_indices(cfg, c)) for c, _ in missing)
+        bar = tqdm(total=total, initial=done, unit="plan", dynamic_ncols=True,
                    desc=f"{Path(cfg.path).stem}: {' + '.join(cfg.methods)}"
                         + (f" ({workers} workers)" if workers > 1 else ""))
     computed, compile_s, compute_s = 0, 0.0, 0.0
     if workers == 1:
         if todo:  # compile apart from the steady state (one compile per method: every chunk has one shape)
-            compile_s = _compiled(cfg, _inputs(cfg))[1]
-        for c in todo:
-            _, k, dt, _ = compute_chunk(cfg, c, parts)
+            inputs = _inputs(cfg)
+            compile_s = sum(_method_executable(cfg, inputs, m)[1] for m in dict.fromkeys(m for _, m in todo))
+        for c, m in todo:
+            _, _, k, dt, _ = compute_part(cfg, c, m, parts)
             compute_s += dt
             computed += k
             if bar is not None:
@@ -495,24 +518,26 @@ def run_sweep(cfg: SweepConfig, out: str | os.PathLike, resume: bool = False, pr
         import concurrent.futures as cf
 
         with worker_pool(workers) as pool:
-            futures = [pool.submit(compute_chunk, cfg, c, str(parts)) for c in todo]
+            futures = [pool.submit(compute_part, cfg, c, m, str(parts)) for c, m in todo]
             try:
                 for f in cf.as_completed(futures):
-                    _, k, _, dt_compile = f.result()
+                    _, _, k, _, dt_compile = f.result()
                     compile_s = max(compile_s, dt_compile)  # the workers compile side by side
                     computed += k
                     if bar is not None:
                         bar.update(k)
             except BaseException:
-                pool.shutdown(wait=True, cancel_futures=True)  # running chunks finish and are written
+                pool.shutdown(wait=True, cancel_futures=True)  # running tasks finish and are written
                 raise
         compute_s = time.perf_counter() - t_start - compile_s
     if bar is not None:
         bar.close()
+    plans = computed  # one plan per gait and method
     timing = {
-        "gaits_per_second": computed / compute_s if compute_s > 0 else None,  # all methods of a gait, steady state
-        "plans_per_second": computed * len(cfg.methods) / compute_s if compute_s > 0 else None,
-        "compile_seconds": compile_s, "wall_seconds": time.perf_counter() - t_start, "gaits_computed": computed,
+        "gaits_per_second": plans / len(cfg.methods) / compute_s if compute_s > 0 else None,  # all methods of a gait
+        "plans_per_second": plans / compute_s if compute_s > 0 else None,
+        "compile_seconds": compile_s, "wall_seconds": time.perf_counter() - t_start,
+        "gaits_computed": plans // len(cfg.methods), "plans_computed": plans,
         "workers": workers,
         "anchor": "paper: 6.87 ms per plan (146 plans/s) on one i7-11700K core",
     }
@@ -540,11 +565,14 @@ def read_table(path: str | os.PathLike) -> list[dict]:
 def collect(out: Path, cfg: SweepConfig, timing: dict | None = None) -> dict:
     """Join the finished parts into table.csv and write summary.json."""
     out = Path(out)
-    parts = sorted((out / "parts").glob("part_*.csv"))
-    text = [p.read_text().splitlines() for p in parts]
-    header = ",".join(table_columns(cfg))
-    lines = [header] + [ln for t in text for ln in t[1:]]
-    _write_atomic(out / "table.csv", "\n".join(lines) + "\n")
+    parts = [p for p in (out / "parts").glob("part_*.csv") if PART_RE.fullmatch(p.name)]
+    rows = []
+    for p in parts:
+        with open(p, newline="") as f:
+            rows += list(csv.DictReader(f))
+    order = {m: i for i, m in enumerate(cfg.methods)}
+    rows.sort(key=lambda r: (int(r["gait_index"]), order.get(r["method"], len(order))))
+    _write_atomic(out / "table.csv", _rows_text(table_columns(cfg), rows))
     merge_mjx_columns(out)
     rows = read_table(out / "table.csv")
     summary = summarize(rows, cfg)

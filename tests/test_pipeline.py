@@ -37,7 +37,8 @@ def test_dense_cop_error_baseline_against_cam_aware(talos, small_gait):
 
 def test_cli_plan_writes_npz_json_and_figures(tmp_path, capsys, talos):
     out = tmp_path / "plan.npz"
-    rc = cli.main(["plan", "configs/gaits/paper_flat_walk.yaml", "--method", "cam", "--max-iter", "2", "--out",
+    # the same gait, method and max_iter as test_dense_cop_error_...: the compile is a cache hit
+    rc = cli.main(["plan", "configs/gaits/paper_flat_walk.yaml", "--method", "cam", "--max-iter", "4", "--out",
                    str(out), "--json", "--plot", str(tmp_path / "fig")] + sum((["--set", s] for s in SETS), []))
     assert rc == 0
     metrics = json.loads(capsys.readouterr().out.strip().splitlines()[-1])

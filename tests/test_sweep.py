@@ -27,9 +27,9 @@ def test_resumed_sweep_gives_the_same_table(straight):
     out = tmp / "resumed"
     first = run_sweep(cfg, out, progress=False, max_chunks=1)  # interrupted after one chunk
     assert not first["complete"] and first["n_rows"] == 2 * len(cfg.methods)
-    part0 = (out / "parts" / "part_00000.csv").read_text()
+    part0 = (out / "parts" / "part_00000_baseline.csv").read_text()
     run_sweep(cfg, out, resume=True, progress=False)
-    assert (out / "parts" / "part_00000.csv").read_text() == part0  # skipped, not recomputed
+    assert (out / "parts" / "part_00000_baseline.csv").read_text() == part0  # skipped, not recomputed
     assert _results(read_table(out / "table.csv")) == _results(rows)
     other = load_sweep(_write(tmp, "other", cop_margin=0.02))
     with pytest.raises(SweepConfigError, match="different sweep"):
@@ -83,7 +83,9 @@ def test_reason_codes_and_no_nan_leak(straight):
     # meet and no backoff, the QP's samples alone let the swing overshoot between
     # them; plan_within_limits tightens those bounds, so a gait whose QPs solved
     # meets the limits at all the sweep's dense samples
-    tight = load_sweep(_write(tmp, "tight", limits={"qd_scale": 0.21, "limit_backoff": 1.0}))
+    # (at 0.27 x the velocity limits every reachable gait's QPs solve, and the 0.25 m step's
+    # swing overshoots between the QP's samples until re-planned)
+    tight = load_sweep(_write(tmp, "tight", limits={"qd_scale": 0.27, "limit_backoff": 1.0}))
     run_sweep(tight, tmp / "tight", progress=False)
     cam = [r for r in read_table(tmp / "tight" / "table.csv") if r["method"] == "cam" and r["gait_index"] != 1]
     assert any(r["limit_scale_min"] < 1.0 for r in cam), cam  # the re-plan acted
@@ -125,7 +127,8 @@ def test_plot_redraws_from_the_folder(straight, capsys):
 
 def test_cli_sweep_prints_the_summary(straight, capsys):
     tmp, cfg, _, _ = straight
-    assert cli.main(["sweep", cfg.path, "--out", str(tmp / "cli"), "--no-progress", "--json"]) == 0
+    # one process: it reuses the executables the fixture compiled (the workers: test_worker_processes_...)
+    assert cli.main(["sweep", cfg.path, "--out", str(tmp / "cli"), "--no-progress", "--json", "--workers", "1"]) == 0
     s = json.loads(capsys.readouterr().out)
     assert s["complete"] and s["max_feasible_speed"]["baseline"] == pytest.approx(0.25)
     assert (tmp / "cli" / "speed_map.png").is_file() and (tmp / "cli" / "max_speed.svg").is_file()

@@ -1,0 +1,72 @@
+"""The persistent compilation cache (jaxcam.cache): where it lives, that it can be
+switched off, and that a second process loads what the first compiled."""
+
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from jaxcam import cache
+
+# a fresh process: compile the centroidal momentum matrix of Talos (vmapped) and
+# report its XLA compile time and result (the cache is configured by import jaxcam)
+_CHILD = r"""
+import json, time
+import numpy as np
+import jax, jax.numpy as jnp
+import jaxcam
+from jaxcam import centroidal
+robot = jaxcam.load_robot("talos")
+q = np.tile(robot.q_nominal, (4, 1)) + 0.01 * np.arange(4)[:, None]
+f = jax.jit(jax.vmap(lambda x: centroidal.centroidal_momentum_matrix(robot.kin, x)))
+lowered = f.lower(jnp.asarray(q))  # tracing and lowering are not cached: time the compile alone
+t0 = time.perf_counter()
+exe = lowered.compile()
+dt = time.perf_counter() - t0
+out = np.asarray(exe(jnp.asarray(q)))
+print(json.dumps({"compile_seconds": dt, "dir": str(jaxcam.CACHE_DIR), "out": out.ravel().tolist()}))
+"""
+
+
+def _child(env_dir: str) -> dict:
+    env = dict(os.environ, JAXCAM_CACHE_DIR=env_dir)
+    r = subprocess.run([sys.executable, "-c", _CHILD], env=env, capture_output=True, text=True, timeout=600)
+    assert r.returncode == 0, r.stderr[-3000:]
+    return json.loads(r.stdout.strip().splitlines()[-1])
+
+
+def test_cache_dir_default_env_and_off(monkeypatch, tmp_path):
+    monkeypatch.delenv("JAXCAM_CACHE_DIR", raising=False)
+    monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path / "xdg"))
+    assert cache.cache_dir() == tmp_path / "xdg" / "jaxcam" / "xla"
+    monkeypatch.delenv("XDG_CACHE_HOME")
+    assert cache.cache_dir() == Path.home() / ".cache" / "jaxcam" / "xla"
+    monkeypatch.setenv("JAXCAM_CACHE_DIR", str(tmp_path / "c"))
+    assert cache.cache_dir() == tmp_path / "c"
+    for off in ("off", "OFF", "0", "none"):
+        monkeypatch.setenv("JAXCAM_CACHE_DIR", off)
+        assert cache.cache_dir() is None
+
+
+def test_unwritable_cache_dir_is_a_clear_error(monkeypatch, tmp_path):
+    blocker = tmp_path / "file"
+    blocker.write_text("not a folder")
+    monkeypatch.setenv("JAXCAM_CACHE_DIR", str(blocker / "xla"))
+    with pytest.raises(OSError, match="JAXCAM_CACHE_DIR"):
+        cache.configure()  # raises before it changes JAX's settings
+
+
+def test_second_process_hits_the_cache_bit_identically(tmp_path):
+    first = _child(str(tmp_path / "xla"))
+    assert first["dir"] == str(tmp_path / "xla")
+    assert any((tmp_path / "xla").iterdir()), "the first process wrote nothing to the cache"
+    second = _child(str(tmp_path / "xla"))
+    assert first["compile_seconds"] > cache.MIN_COMPILE_SECONDS  # else it was not cached at all
+    assert second["compile_seconds"] < 0.25 * first["compile_seconds"], (first["compile_seconds"],
+                                                                         second["compile_seconds"])
+    assert second["out"] == first["out"]  # the same executable: bit-identical
+    off = _child("off")
+    assert off["dir"] == "None" and off["out"] == first["out"]
