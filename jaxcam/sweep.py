@@ -490,7 +490,8 @@ def run_sweep(cfg: SweepConfig, out: str | os.PathLike, resume: bool = False, pr
     chunks = sorted({c for c, _ in missing})
     if max_chunks is not None:
         chunks = chunks[:max_chunks]
-    todo = [t for t in task_order(chunks, cfg.methods) if t in set(missing)]
+    missing_set = set(missing)
+    todo = [t for t in task_order(chunks, cfg.methods) if t in missing_set]
     workers = resolve_workers(workers)
     workers = min(workers, max(len(todo), 1))
     t_start = time.perf_counter()
