@@ -533,12 +533,12 @@ def run_sweep(cfg: SweepConfig, out: str | os.PathLike, resume: bool = False, pr
         compute_s = time.perf_counter() - t_start - compile_s
     if bar is not None:
         bar.close()
-    plans = computed  # one plan per gait and method
+    # `computed` counts plans: each task plans its chunk's gaits with one method
     timing = {
-        "gaits_per_second": plans / len(cfg.methods) / compute_s if compute_s > 0 else None,  # all methods of a gait
-        "plans_per_second": plans / compute_s if compute_s > 0 else None,
+        "gaits_per_second": computed / len(cfg.methods) / compute_s if compute_s > 0 else None,  # all methods of a gait
+        "plans_per_second": computed / compute_s if compute_s > 0 else None,
         "compile_seconds": compile_s, "wall_seconds": time.perf_counter() - t_start,
-        "gaits_computed": plans // len(cfg.methods), "plans_computed": plans,
+        "gaits_computed": computed // len(cfg.methods), "plans_computed": computed,
         "workers": workers,
         "anchor": "paper: 6.87 ms per plan (146 plans/s) on one i7-11700K core",
     }
