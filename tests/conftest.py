@@ -6,6 +6,17 @@ import jaxcam
 
 jax.config.update("jax_enable_x64", True)
 
+# Under pytest-xdist (`-n auto --dist loadgroup`, the README's test command)
+# each test file runs on one worker, so its module fixtures compile once; the
+# files that share the session fixture `straight` (a sweep) share a worker too.
+XDIST_GROUPS = {"test_validate_mjx": "test_sweep"}
+
+
+def pytest_collection_modifyitems(config, items):
+    for item in items:
+        stem = item.path.stem
+        item.add_marker(pytest.mark.xdist_group(XDIST_GROUPS.get(stem, stem)))
+
 
 @pytest.fixture(scope="session")
 def talos():
