@@ -86,3 +86,97 @@ def compile_lock(name: str):
             yield
         finally:
             fcntl.flock(f, fcntl.LOCK_UN)
+
+
+# --- whole executables, tracing skipped ------------------------------------------
+
+_SOURCE_DIGEST: str | None = None
+
+
+def source_digest() -> str:
+    """A digest of jaxcam's own source and the versions of what it compiles with:
+    an executable stored under it was built from this very code."""
+    global _SOURCE_DIGEST
+    if _SOURCE_DIGEST is None:
+        import importlib.metadata as md
+
+        import jax
+
+        h = hashlib.sha256()
+        root = Path(__file__).resolve().parent
+        for f in sorted(root.rglob("*.py")):
+            h.update(str(f.relative_to(root)).encode())
+            h.update(f.read_bytes())
+        for pkg in ("jax", "jaxlib", "mujoco", "example-robot-data", "numpy"):
+            try:
+                h.update(f"{pkg}={md.version(pkg)}".encode())
+            except md.PackageNotFoundError:
+                pass
+        h.update(str(jax.config.jax_enable_x64).encode())
+        _SOURCE_DIGEST = h.hexdigest()
+    return _SOURCE_DIGEST
+
+
+def tree_digest(tree) -> str:
+    """A digest of a pytree's structure and of every leaf's dtype, shape and bytes
+    (what a jitted function closes over: a PlannerModel, sample times)."""
+    import jax
+    import numpy as np
+
+    leaves, treedef = jax.tree_util.tree_flatten(tree)
+    h = hashlib.sha256(repr(treedef).encode())
+    for leaf in leaves:
+        a = np.asarray(leaf)
+        h.update(f"{a.dtype}{a.shape}".encode())
+        h.update(a.tobytes())
+    return h.hexdigest()
+
+
+def load_or_compile(fn, args: tuple, key: str):
+    """``fn.lower(*args).compile()``, kept on disk as a whole executable.
+
+    The XLA cache above skips XLA's compile but not JAX's tracing and
+    lowering of the planner, which are most of a warm start. Here the
+    compiled executable itself is serialized
+    (``jax.experimental.serialize_executable``) under a digest of ``key``
+    (what the traced function closes over: robot, gait structure, method,
+    static sizes), the argument shapes and :func:`source_digest`, and a
+    repeat run loads it without tracing. Returns (executable, seconds spent
+    compiling or loading, whether it was loaded)."""
+    import pickle
+    import time
+
+    import jax
+    from jax.experimental import serialize_executable as se
+
+    t0 = time.perf_counter()
+    if _active is None:
+        return fn.lower(*args).compile(), time.perf_counter() - t0, False
+    import numpy as np
+
+    shapes = jax.tree_util.tree_map(lambda a: (np.shape(a), str(jax.numpy.asarray(a).dtype), type(a).__name__), args)
+    digest = hashlib.sha256(f"{key}|{shapes}|{source_digest()}".encode()).hexdigest()[:32]
+    path = _active / "executables" / f"{digest}.pkl"
+
+    def load():
+        try:
+            payload, in_tree, out_tree = pickle.loads(path.read_bytes())
+            return se.deserialize_and_load(payload, in_tree, out_tree)
+        except Exception:  # a torn or foreign file: compile instead
+            return None
+
+    if path.is_file() and (exe := load()) is not None:
+        return exe, time.perf_counter() - t0, True
+    with compile_lock(digest):
+        if path.is_file() and (exe := load()) is not None:  # another process wrote it meanwhile
+            return exe, time.perf_counter() - t0, True
+        exe = fn.lower(*args).compile()
+        try:
+            blob = pickle.dumps(se.serialize(exe))
+            path.parent.mkdir(parents=True, exist_ok=True)
+            tmp = path.with_suffix(f".tmp{os.getpid()}")
+            tmp.write_bytes(blob)
+            os.replace(tmp, path)
+        except Exception:  # not serializable here: the executable still runs
+            pass
+    return exe, time.perf_counter() - t0, False

@@ -199,7 +199,9 @@ def _cmd_sweep(args) -> int:
     best = ", ".join(f"{m} {v:.3f} m/s" if v else f"{m} none" for m, v in s["max_feasible_speed"].items())
     rate = s.get("gaits_per_second")
     print(f"{s['n_rows']} rows ({s['n_gaits']} gaits x {len(cfg.methods)} methods"
-          f"{'' if s['complete'] else ', incomplete'}); max feasible speed: {best}"
+          f"{'' if s['complete'] else ', incomplete'}"
+          + (f"; refined: {s['evaluated']} of {s['grid_size']} gaits planned" if cfg.refine_stride else "")
+          + f"); max feasible speed: {best}"
           + (f"; {rate:.2f} gaits/s steady on {s['workers']} worker process(es), compile {s['compile_seconds']:.0f} s"
              f", wall {s['wall_seconds']:.0f} s"
              if rate else "")

@@ -3,7 +3,9 @@
 * ``speed_map``: step length (x) against step duration (y), one panel per
   method, each gait a tile coloured by its reason code (feasible: green,
   lighter the closer it is to a limit), iso-speed lines, the feasibility
-  frontier; a last panel overlays every method's frontier.
+  frontier; a last panel overlays every method's frontier. In a refined
+  sweep the gaits that were not planned (``evaluation`` inferred) are
+  drawn as smaller squares of their inferred reason's colour.
 * ``max_speed``: a bar per method, the maximum feasible walking speed.
 
 Redrawn from the files alone by ``jaxcam plot DIR``.
@@ -19,6 +21,7 @@ import matplotlib
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
+from matplotlib.collections import PatchCollection  # noqa: E402
 from matplotlib.colors import to_rgb  # noqa: E402
 from matplotlib.patches import Patch  # noqa: E402
 
@@ -37,6 +40,7 @@ REASON_COLOURS = {
     "qp_infeasible": "#984ea3",
     "not_converged": "#fee090",
 }
+INFERRED_SIZE = 0.55  # an inferred tile's side, of the grid spacing
 METHOD_STYLE = {"baseline": ("k", "--"), "ecmp": ("C0", "-."), "swing": ("C4", ":"), "cam": ("C2", "-")}
 
 
@@ -93,12 +97,16 @@ def plot_sweep(folder: str | Path) -> list[Path]:
         ax.set_xlabel("step length L [m]")
     for ax, m in zip(axes, methods):
         mine = [r for r in rows if r["method"] == m]
+        tiles, colours = [], []
         for r in mine:
             c = np.array(to_rgb(REASON_COLOURS[r["reason"]]))
-            if r["feasible"]:  # shading: lighter near a limit
+            size = INFERRED_SIZE if r.get("evaluation") == "inferred" else 1.0
+            if r["feasible"] and size == 1.0:  # shading: lighter near a limit
                 c = c + (1.0 - c) * 0.65 * (1.0 - _margin(r, cop_scale))
-            ax.add_patch(plt.Rectangle((r["step_length"] - dx / 2, r["step_duration"] - dy / 2), dx, dy,
-                                       color=c, lw=0, zorder=2))
+            tiles.append(plt.Rectangle((r["step_length"] - size * dx / 2, r["step_duration"] - size * dy / 2),
+                                       size * dx, size * dy))
+            colours.append(c)
+        ax.add_collection(PatchCollection(tiles, facecolors=colours, linewidths=0, zorder=2))
         fx, fy = _frontier(mine)
         if fx.size:
             ax.plot(fx, fy, color="k", lw=1.5, zorder=3)
@@ -118,6 +126,10 @@ def plot_sweep(folder: str | Path) -> list[Path]:
     ax.set_title("frontiers (grey: iso-speed lines, m/s)")
     present = [k for k in REASONS if any(r["reason"] == k for r in rows)]
     handles = [Patch(color=REASON_COLOURS[k], label=k.replace("_", " ")) for k in present]
+    if any(r.get("evaluation") == "inferred" for r in rows):
+        handles.append(Patch(facecolor="none", edgecolor="0.3", label=f"small square: inferred "
+                                                                      f"({summary.get('evaluated')} of "
+                                                                      f"{summary.get('grid_size')} gaits planned)"))
     ax.legend(handles=handles + ax.get_legend_handles_labels()[0], fontsize=7, loc="lower right")
     fig.suptitle(f"{Path(summary['gait_file']).name}: {summary['n_gaits']} gaits "
                  f"({summary['config']['robot']}; feasible tiles lighter near a limit)")

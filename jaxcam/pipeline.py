@@ -16,6 +16,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from jaxcam import dcm, gait, planner, validate
+from jaxcam.cache import load_or_compile, tree_digest
 
 
 class PlanOutput(NamedTuple):
@@ -86,8 +87,10 @@ def run_plan(robot, st: gait.GaitStructure, p: gait.GaitParams, method: str = "c
         cam_ref = hermite_cam(cp.plan.t, cp.dyn.cam, cp.dyn.cam_rate, times)
         return cp, m, metrics, cam_ref
 
+    # what `full` closes over, the key of its stored executable (jaxcam.cache.load_or_compile)
+    key = repr(("run_plan", tree_digest((model, times, half)), st, method, max_iter, midpoints))
     t0 = time.perf_counter()
-    compiled = jax.jit(full).lower(p, s).compile()
+    compiled, _, _ = load_or_compile(jax.jit(full), (p, s), key)
     t1 = time.perf_counter()
     cp, m, metrics, cam_ref = jax.block_until_ready(compiled(p, s))
     t2 = time.perf_counter()

@@ -542,17 +542,26 @@ def plan_cam(model: PlannerModel, p: gait.GaitParams, st: gait.GaitStructure, me
         if use_swing:  # lines 11-14
             if midpoints:
                 dyn, mid = waypoint_and_midpoint_dynamics(model, p, st, plan, W)
+                reached = jnp.all(dyn.ik_converged) & jnp.all(mid.ik_converged)
             else:
                 dyn, mid = waypoint_dynamics(model, p, st, plan, W), None
-            # lines 15-18; each QP warm-started from its solution of the previous iteration
-            res, cam_rate = _swing_update(model, p, st, plan, dyn, mid, W, W0, s, cam_ref, cam_rate_ref, warm, scale)
+                reached = jnp.all(dyn.ik_converged)
+            # lines 15-18; each QP warm-started from its solution of the previous iteration.
+            # A motion the IK cannot reach gives the QPs no model to solve: they get no
+            # iterations, so an unreachable gait in a batch holds no one's loop.
+            s_k = s._replace(qp=s.qp._replace(max_iter=jnp.where(reached, s.qp.max_iter, 0)))
+            res, cam_rate = _swing_update(model, p, st, plan, dyn, mid, W, W0, s_k, cam_ref, cam_rate_ref, warm, scale)
             W_new, status, its, warm = res.W, res.qp.status, res.qp.iterations, res.qp
         else:
             dyn = waypoint_dynamics(model, p, st, plan, W)  # lines 11-14
+            reached = jnp.all(dyn.ik_converged)
             cam_rate, W_new = dyn.cam_rate, W
             status = its = jnp.zeros(st.n_steps, jnp.int32)
         delta_new = offsets_from_cam_rate(plan, cam_rate, model.mass) if use_offsets else delta  # line 19
-        return (delta_new, W_new, warm), (cam_rate, status, its)
+        # unreachable: the iterate stays where it is, so the loop ends for this gait (the
+        # plan is reported unreachable and not converged, below)
+        keep = lambda new, old: jnp.where(reached, new, old)  # noqa: E731
+        return (keep(delta_new, delta), keep(W_new, W), warm), (cam_rate, status, its)
 
     def distance(a, b):  # line 21: on the offsets; on the swing when the offsets are off
         if use_offsets:
@@ -569,5 +578,6 @@ def plan_cam(model: PlannerModel, p: gait.GaitParams, st: gait.GaitStructure, me
     if n_iter == 0:
         cam_rate_model = dyn.cam_rate
     d_hist, W_hist, _ = res.history
-    return CAMPlan(delta, W, plan, dyn, cam_rate_model, status, its, res.iterations, res.converged, res.delta,
+    converged = res.converged & jnp.all(dyn.ik_converged)  # an unreachable plan is no fixed point
+    return CAMPlan(delta, W, plan, dyn, cam_rate_model, status, its, res.iterations, converged, res.delta,
                    d_hist, W_hist, qp_last, scale)

@@ -10,6 +10,14 @@ atomic rename), so an interrupted sweep loses nothing it finished and
 ``--resume`` skips it; the chunks are the same with or without resume, so
 the table is too.
 
+A ``refine: {stride: S}`` block plans a two-axis grid only where the
+verdict changes (:mod:`jaxcam.refine`): per method the lattice of every
+S-th point first, then level by level the cells whose corners differ, down
+to the grid's own spacing. The rest is inferred from the uniform cell
+around it; the table's ``evaluation`` column says which rows were planned
+(``evaluated``) and which were ``inferred`` (their margins empty), and
+summary.json counts them (``grid_size``, ``evaluated``).
+
 Feasibility, one reason code per gait and method (the first that applies,
 in this order, :data:`REASONS`):
 
@@ -34,6 +42,7 @@ A grid may also name ``step_duration`` (t_ss + t_ds) and ``ds_share``
 
 from __future__ import annotations
 
+import contextlib
 import csv
 import dataclasses
 import hashlib
@@ -50,7 +59,7 @@ import jax.numpy as jnp
 import numpy as np
 import yaml
 
-from jaxcam import gait, planner, validate
+from jaxcam import gait, planner, refine, validate
 from jaxcam.pipeline import sole_half_sizes
 from jaxcam.solvers import Status
 from jaxcam.workers import resolve_workers, worker_pool
@@ -64,7 +73,10 @@ and torque limits and its friction coefficient, and the share of the joint limit
 the swing QP is given at its samples (``limit_backoff``, default 0.98); all traced:
 no recompile."""
 SWEEP_KEYS = {"gait", "robot", "methods", "max_iter", "chunk", "per_interval", "cop_margin", "limits", "grid",
-              "points", "tol"}
+              "points", "tol", "refine"}
+REFINE_KEYS = {"stride"}
+"""``refine:`` of a sweep YAML (:mod:`jaxcam.refine`): ``stride``, the coarse
+lattice's spacing in grid points, a power of two."""
 
 
 class SweepConfigError(ValueError):
@@ -89,6 +101,26 @@ class SweepConfig:
     tol: float
     rows: tuple[dict, ...]  # one dict of gait-YAML keys per gait (t_ss, t_ds resolved)
     raw: dict  # the YAML as read
+    grid_shape: tuple[int, ...] | None = None  # points per grid axis, in the YAML's order (None: a points list)
+    refine_stride: int | None = None  # frontier refinement (None: every gait planned)
+
+    def grid_point(self, g: int) -> tuple[int, int]:
+        """Gait ``g``'s index pair on the two varying axes of a refined grid."""
+        full = np.unravel_index(g, self.grid_shape)
+        return tuple(int(full[a]) for a in self.refine_axes())
+
+    def gait_at(self, point: tuple[int, int]) -> int:
+        full = [0] * len(self.grid_shape)
+        for a, i in zip(self.refine_axes(), point):
+            full[a] = i
+        return int(np.ravel_multi_index(full, self.grid_shape))
+
+    def refine_axes(self) -> tuple[int, int]:
+        """The positions of the two axes that vary (load_sweep checks there are two)."""
+        return tuple(a for a, n in enumerate(self.grid_shape) if n > 1)
+
+    def refine_shape(self) -> tuple[int, int]:
+        return tuple(self.grid_shape[a] for a in self.refine_axes())
 
     def resolved(self) -> dict:
         """What summary.json records (and what --resume compares)."""
@@ -203,18 +235,33 @@ def load_sweep(path: str | os.PathLike) -> SweepConfig:
             raise SweepConfigError("grid: needs at least one parameter, e.g. step_length: {start, stop, num}")
         axes = {k: _values(k, v) for k, v in grid.items()}
         raw_rows = [dict(zip(axes, combo)) for combo in itertools.product(*axes.values())]
+        grid_shape = tuple(len(v) for v in axes.values())
     else:
         pts = cfg["points"]
         if not isinstance(pts, list) or not pts or not all(isinstance(r, dict) for r in pts):
             raise SweepConfigError("points: needs a list of {parameter: value} mappings")
         raw_rows = pts
+        grid_shape = None
+    refine_stride = None
+    if "refine" in cfg:
+        ref = cfg["refine"]
+        if not isinstance(ref, dict) or set(ref) - REFINE_KEYS or "stride" not in ref:
+            raise SweepConfigError(f"refine: {ref!r} must be a mapping with stride (e.g. refine: {{stride: 8}})")
+        try:
+            refine_stride = refine.check_stride(ref["stride"])
+        except ValueError as e:
+            raise SweepConfigError(str(e)) from e
+        varying = [n for n in (grid_shape or ()) if n > 1]
+        if len(varying) != 2:
+            raise SweepConfigError(f"refine: needs a grid with exactly two axes of more than one value (this "
+                                   f"{'grid has ' + str(len(varying)) if grid_shape else 'sweep is a points list'})")
     rows = tuple(_resolve_row(r, base, st, f"grid[{i}]" if "grid" in cfg else f"points[{i}]")
                  for i, r in enumerate(raw_rows))
     return SweepConfig(
         path=str(path), gait=str(gp), robot=str(cfg.get("robot", "talos")), methods=methods,
         max_iter=integer("max_iter", 5, 1), chunk=integer("chunk", 32, 1), per_interval=integer("per_interval", 8, 1),
         cop_margin=number(cfg, "cop_margin", 0.0, 0.0), **scales,
-        tol=number(cfg, "tol", 1e-5, 0.0), rows=rows, raw=cfg,
+        tol=number(cfg, "tol", 1e-5, 0.0), rows=rows, raw=cfg, grid_shape=grid_shape, refine_stride=refine_stride,
     )
 
 
@@ -297,8 +344,10 @@ def chunk_fn(robot_name: str, gait_file: str, method: str, cfg: SweepConfig):
     ``fn(params_batch, settings, cop_margin)``. Limits, tolerances and the
     margin are traced arguments, so one compile serves every sweep with the
     same robot, gait structure, method and static sizes in this process."""
-    key = (robot_name, str(Path(gait_file).resolve()), Path(gait_file).read_text(), method, cfg.max_iter,
-           cfg.per_interval)
+    from jaxcam.robot import resolve_config_path
+
+    key = (robot_name, resolve_config_path(robot_name).read_text(), str(Path(gait_file).resolve()),
+           Path(gait_file).read_text(), method, cfg.max_iter, cfg.per_interval)
     if key not in _COMPILED:
         from jaxcam.robot import load_robot
 
@@ -317,20 +366,18 @@ def chunk_fn(robot_name: str, gait_file: str, method: str, cfg: SweepConfig):
 
 def _executable(key, fn, args):
     """AOT-compiled ``fn`` for these argument shapes, kept in this process
-    (compile seconds spent now, 0 when kept). Compiling holds a machine-wide
-    lock on the program (:func:`jaxcam.cache.compile_lock`): a worker that
-    needs an executable another is compiling waits and loads it from the
-    persistent cache."""
-    from jaxcam.cache import compile_lock
+    (compile seconds spent now, 0 when kept) and on disk
+    (:func:`jaxcam.cache.load_or_compile`: a later process loads it without
+    tracing). Compiling holds a machine-wide lock on the program: a worker
+    that needs an executable another is compiling waits and loads it."""
+    from jaxcam.cache import load_or_compile
 
     shapes = jax.tree_util.tree_map(lambda a: (a.shape, str(a.dtype)), args)
     k = (key, str(shapes))
     if k in _COMPILED:
         return _COMPILED[k], 0.0
-    t0 = time.perf_counter()
-    with compile_lock(repr(k)):
-        _COMPILED[k] = fn.lower(*args).compile()
-    return _COMPILED[k], time.perf_counter() - t0
+    _COMPILED[k], seconds, _ = load_or_compile(fn, args, repr(key))
+    return _COMPILED[k], seconds
 
 
 # --- the sweep runner ------------------------------------------------------------
@@ -343,7 +390,7 @@ TIMING_COLUMNS = ["seconds_per_gait"]
 
 
 def table_columns(cfg: SweepConfig) -> list[str]:
-    return ["gait_index", "method"] + param_columns(cfg) + ["step_duration", "speed"] + RESULT_COLUMNS + TIMING_COLUMNS
+    return ["gait_index", "method", "evaluation"] + param_columns(cfg) + ["step_duration", "speed"] + RESULT_COLUMNS + TIMING_COLUMNS
 
 
 def _fmt(v) -> str:
@@ -387,12 +434,14 @@ def _chunk_indices(cfg: SweepConfig, c: int) -> list[int]:
     return list(range(c * cfg.chunk, min(len(cfg.rows), (c + 1) * cfg.chunk)))
 
 
-PART_RE = re.compile(r"part_(\d{5})_([a-z]+)\.csv")
+PART_RE = re.compile(r"part_(?:r(\d{2})_)?(\d{5})_([a-z]+)\.csv")
 
 
-def part_path(parts: str | os.PathLike, c: int, method: str) -> Path:
-    """The file of chunk ``c`` planned by ``method`` (one task of the sweep)."""
-    return Path(parts) / f"part_{c:05d}_{method}.csv"
+def part_path(parts: str | os.PathLike, c: int, method: str, level: int | None = None) -> Path:
+    """The file of one task of the sweep: chunk ``c`` planned by ``method``
+    (a chunk of the gait list, or with ``level`` a chunk of that refinement
+    level's points)."""
+    return Path(parts) / (f"part_{c:05d}_{method}.csv" if level is None else f"part_r{level:02d}_{c:05d}_{method}.csv")
 
 
 def _method_executable(cfg: SweepConfig, inputs, method: str):
@@ -402,53 +451,82 @@ def _method_executable(cfg: SweepConfig, inputs, method: str):
     return _executable(*chunk_fn(cfg.robot, cfg.gait, method, cfg), (pb0, settings, margin))
 
 
-def compute_part(cfg: SweepConfig, c: int, method: str, parts: str | os.PathLike) -> tuple[int, str, int, float, float]:
-    """Plan and validate chunk ``c`` with ``method`` and write its part file
-    (atomically). Runs in this process or in a worker (:mod:`jaxcam.workers`);
-    the executable is compiled (or loaded from the persistent cache) on first
-    use in a process and kept. Returns (c, method, gaits, compute seconds,
-    compile seconds spent)."""
+def _gait_columns(cfg: SweepConfig, base: dict, i: int) -> dict:
+    """Gait ``i``'s parameter columns, step duration and speed."""
+    full = base | cfg.rows[i]
+    T = float(full["t_ss"]) + float(full["t_ds"])
+    L = float(np.mean(np.asarray(full["step_length"], float)))
+    r = {"gait_index": i, "step_duration": T, "speed": L / T}
+    for k in param_columns(cfg):
+        r[k] = float(np.mean(np.asarray(full[k], float)))
+    return r
+
+
+def compute_part(cfg: SweepConfig, idx: list[int], method: str, path: str | os.PathLike) -> tuple[str, int, float, float]:
+    """Plan and validate the gaits ``idx`` (at most a chunk) with ``method``
+    and write their part file ``path`` (atomically). Runs in this process or
+    in a worker (:mod:`jaxcam.workers`); the executable is compiled (or
+    loaded from the persistent cache) on first use in a process and kept.
+    Returns (method, gaits, compute seconds, compile seconds spent)."""
     inputs = _inputs(cfg)
     st, base, settings, margin = inputs
     exe, compile_s = _method_executable(cfg, inputs, method)
-    idx = _chunk_indices(cfg, c)
     rows_c = [cfg.rows[i] for i in idx]
     padded = rows_c + [rows_c[-1]] * (cfg.chunk - len(rows_c))  # fixed shape: one compile
     pb = gait_batch(st, base, padded)
-    pcols = param_columns(cfg)
     t0 = time.perf_counter()
     res = jax.device_get(jax.block_until_ready(exe(pb, settings, margin)))
     dt = time.perf_counter() - t0
     out_rows = []
     for j, i in enumerate(idx):
-        full = base | cfg.rows[i]
-        T = float(full["t_ss"]) + float(full["t_ds"])
-        L = float(np.mean(np.asarray(full["step_length"], float)))
-        r = {"gait_index": i, "method": method, "step_duration": T, "speed": L / T, "seconds_per_gait": dt / len(idx)}
-        for k in pcols:
-            r[k] = float(np.mean(np.asarray(full[k], float)))
+        r = _gait_columns(cfg, base, i) | {"method": method, "evaluation": "evaluated",
+                                           "seconds_per_gait": dt / len(idx)}
         for k, v in res.items():
             r[k] = v[j].item()
         r["reason"] = REASONS[int(res["reason"][j])]
         r["feasible"] = int(res["reason"][j]) == 0
         out_rows.append(r)
-    _write_atomic(part_path(parts, c, method), _rows_text(table_columns(cfg), out_rows))
-    return c, method, len(idx), dt, compile_s
+    _write_atomic(Path(path), _rows_text(table_columns(cfg), out_rows))
+    return method, len(idx), dt, compile_s
 
 
-def task_order(chunks: list[int], methods: tuple[str, ...]) -> list[tuple[int, str]]:
-    """The (chunk, method) tasks in the order workers take them: the first chunk
-    of each method first, the costliest method (Algorithm 1's) ahead, so that
-    the workers compile different methods side by side; then every chunk of
+def task_order(by_method: dict[str, list]) -> list:
+    """Each method's tasks in the order workers take them: the first task of
+    each method first, the costliest method (Algorithm 1's) ahead, so that
+    the workers compile different methods side by side; then every task of
     the cheaper methods, which a worker finishes while the costly executable
     is still compiling elsewhere; then the rest of the costly ones."""
     cost = {"baseline": 0, "ecmp": 1, "swing": 2, "cam": 3}
-    ms = sorted(methods, key=lambda m: -cost.get(m, 3))
-    if not chunks:
-        return []
-    head = [(chunks[0], m) for m in ms]
-    rest = [(c, m) for m in reversed(ms) for c in chunks[1:]]
-    return head + rest
+    ms = [m for m in sorted(by_method, key=lambda m: -cost.get(m, 3)) if by_method[m]]
+    return [by_method[m][0] for m in ms] + [t for m in reversed(ms) for t in by_method[m][1:]]
+
+
+def refine_labels(cfg: SweepConfig, parts: str | os.PathLike) -> dict[str, dict[tuple[int, int], str]]:
+    """Per method, the reason of every gait a refinement level planned (from its part files)."""
+    labels: dict[str, dict] = {m: {} for m in cfg.methods}
+    for p in Path(parts).glob("part_r*.csv"):
+        mt = PART_RE.fullmatch(p.name)
+        if mt and mt.group(3) in labels:
+            with open(p, newline="") as f:
+                for r in csv.DictReader(f):
+                    labels[mt.group(3)][cfg.grid_point(int(r["gait_index"]))] = r["reason"]
+    return labels
+
+
+def _refine_tasks(cfg: SweepConfig, parts: Path) -> dict[str, list]:
+    """Per method, the missing tasks of its next refinement level (empty: the method's refinement is done)."""
+    labels = refine_labels(cfg, parts)
+    by_method = {}
+    for m in cfg.methods:
+        nxt = refine.schedule(cfg.refine_shape(), cfg.refine_stride, labels[m])
+        if nxt is None:
+            continue
+        level, points = nxt
+        gaits = [cfg.gait_at(p) for p in points]
+        chunks = [gaits[k:k + cfg.chunk] for k in range(0, len(gaits), cfg.chunk)]
+        by_method[m] = [(idx, m, str(part_path(parts, c, m, level))) for c, idx in enumerate(chunks)
+                        if not part_path(parts, c, m, level).is_file()]
+    return by_method
 
 
 def run_sweep(cfg: SweepConfig, out: str | os.PathLike, resume: bool = False, progress: bool = True,
@@ -457,14 +535,17 @@ def run_sweep(cfg: SweepConfig, out: str | os.PathLike, resume: bool = False, pr
 
     The work is one task per chunk and method (:func:`task_order`), each
     written to its own part file when it finishes, so an interruption keeps
-    every finished task and ``resume`` computes only the missing ones.
-    ``max_chunks`` computes the tasks of at most that many new chunks (an
-    interruption on purpose, for tests); the table and summary then cover
-    what exists. ``workers`` > 1 hands the tasks to that many worker
-    processes, one pinned to each core (:mod:`jaxcam.workers`): the table is
-    the same. ``workers`` 0: one per core (at most one per task). Workers
-    share the persistent compilation cache, and an executable is compiled by
-    one of them while any other that needs it waits (:func:`_executable`).
+    every finished task and ``resume`` computes only the missing ones. With
+    a ``refine:`` block the tasks come level by level (:mod:`jaxcam.refine`),
+    each level's points in chunks, and resume replays the levels from the
+    parts on disk. ``max_chunks`` computes the tasks of at most that many
+    new chunks (refined: at most that many new tasks; an interruption on
+    purpose, for tests); the table and summary then cover what exists.
+    ``workers`` > 1 hands the tasks to that many worker processes, one
+    pinned to each core (:mod:`jaxcam.workers`): the table is the same.
+    ``workers`` 0: one per core (at most one per task). Workers share the
+    persistent compilation cache, and an executable is compiled by one of
+    them while any other that needs it waits (:func:`_executable`).
     """
     out = Path(out)
     parts = out / "parts"
@@ -484,56 +565,82 @@ def run_sweep(cfg: SweepConfig, out: str | os.PathLike, resume: bool = False, pr
     _write_atomic(manifest_path, json.dumps({"digest": digest, "config": cfg.resolved()}, indent=2, default=str))
 
     n = len(cfg.rows)
-    n_chunks = -(-n // cfg.chunk)
-    missing = [(c, m) for c in range(n_chunks) for m in cfg.methods
-               if not (resume and part_path(parts, c, m).is_file())]
-    chunks = sorted({c for c, _ in missing})
-    if max_chunks is not None:
-        chunks = chunks[:max_chunks]
-    missing_set = set(missing)
-    todo = [t for t in task_order(chunks, cfg.methods) if t in missing_set]
-    workers = resolve_workers(workers)
-    workers = min(workers, max(len(todo), 1))
+    if cfg.refine_stride is None:
+        n_chunks = -(-n // cfg.chunk)
+        missing = [(c, m) for c in range(n_chunks) for m in cfg.methods
+                   if not (resume and part_path(parts, c, m).is_file())]
+        chunks = sorted({c for c, _ in missing})
+        if max_chunks is not None:
+            chunks = chunks[:max_chunks]
+        missing_set = set(missing)
+        by_method = {m: [(_chunk_indices(cfg, c), m, str(part_path(parts, c, m))) for c in chunks
+                         if (c, m) in missing_set] for m in cfg.methods}
+        todo = task_order(by_method)
+        workers = min(resolve_workers(workers), max(len(todo), 1))
+        total = n * len(cfg.methods)
+        initial = total - sum(len(_chunk_indices(cfg, c)) for c, _ in missing)
+    else:
+        todo = None  # level by level
+        workers = resolve_workers(workers)
+        total = initial = sum(len(v) for v in refine_labels(cfg, parts).values())
     t_start = time.perf_counter()
     bar = None
     if progress:
         from tqdm import tqdm
 
-        total = n * len(cfg.methods)
-        done = total - sum(len(_chunk_indices(cfg, c)) for c, _ in missing)
-        bar = tqdm(total=total, initial=done, unit="plan", dynamic_ncols=True,
+        bar = tqdm(total=total, initial=initial, unit="plan", dynamic_ncols=True,
                    desc=f"{Path(cfg.path).stem}: {' + '.join(cfg.methods)}"
-                        + (f" ({workers} workers)" if workers > 1 else ""))
-    computed, compile_s, compute_s = 0, 0.0, 0.0
-    if workers == 1:
-        if todo:  # compile apart from the steady state (one compile per method: every chunk has one shape)
-            inputs = _inputs(cfg)
-            compile_s = sum(_method_executable(cfg, inputs, m)[1] for m in dict.fromkeys(m for _, m in todo))
-        for c, m in todo:
-            _, _, k, dt, _ = compute_part(cfg, c, m, parts)
-            compute_s += dt
-            computed += k
-            if bar is not None:
-                bar.update(k)
-    else:
+                        + (" (refined)" if todo is None else "") + (f" ({workers} workers)" if workers > 1 else ""))
+    stats = {"plans": 0, "compile": 0.0, "compute": 0.0}
+
+    def run_tasks(tasks, pool):
+        if pool is None:
+            if tasks:  # compile apart from the steady state (one compile per method: every chunk has one shape)
+                inputs = _inputs(cfg)
+                stats["compile"] += sum(_method_executable(cfg, inputs, m)[1] for m in dict.fromkeys(m for _, m, _ in tasks))
+            for idx, m, path in tasks:
+                _, k, dt, _ = compute_part(cfg, idx, m, path)
+                stats["compute"] += dt
+                stats["plans"] += k
+                if bar is not None:
+                    bar.update(k)
+            return
         import concurrent.futures as cf
 
-        with worker_pool(workers) as pool:
-            futures = [pool.submit(compute_part, cfg, c, m, str(parts)) for c, m in todo]
-            try:
-                for f in cf.as_completed(futures):
-                    _, _, k, _, dt_compile = f.result()
-                    compile_s = max(compile_s, dt_compile)  # the workers compile side by side
-                    computed += k
-                    if bar is not None:
-                        bar.update(k)
-            except BaseException:
-                pool.shutdown(wait=True, cancel_futures=True)  # running tasks finish and are written
-                raise
-        compute_s = time.perf_counter() - t_start - compile_s
+        futures = [pool.submit(compute_part, cfg, idx, m, path) for idx, m, path in tasks]
+        try:
+            for f in cf.as_completed(futures):
+                _, k, _, dt_compile = f.result()
+                stats["compile"] = max(stats["compile"], dt_compile)  # the workers compile side by side
+                stats["plans"] += k
+                if bar is not None:
+                    bar.update(k)
+        except BaseException:
+            pool.shutdown(wait=True, cancel_futures=True)  # running tasks finish and are written
+            raise
+
+    with contextlib.ExitStack() as stack:
+        pool = stack.enter_context(worker_pool(workers)) if workers > 1 else None
+        if todo is not None:
+            run_tasks(todo, pool)
+        else:
+            budget = max_chunks
+            while budget is None or budget > 0:
+                tasks = task_order(_refine_tasks(cfg, parts))
+                if not tasks:
+                    break
+                if budget is not None:
+                    tasks, budget = tasks[:budget], budget - min(budget, len(tasks))
+                if bar is not None:
+                    bar.total = bar.n + sum(len(idx) for idx, _, _ in tasks)
+                    bar.refresh()
+                run_tasks(tasks, pool)
+    if pool is not None:
+        stats["compute"] = time.perf_counter() - t_start - stats["compile"]
     if bar is not None:
         bar.close()
-    # `computed` counts plans: each task plans its chunk's gaits with one method
+    computed, compile_s, compute_s = stats["plans"], stats["compile"], stats["compute"]
+    # `computed` counts plans: each task plans its gaits with one method
     timing = {
         "gaits_per_second": computed / len(cfg.methods) / compute_s if compute_s > 0 else None,  # all methods of a gait
         "plans_per_second": computed / compute_s if compute_s > 0 else None,
@@ -551,13 +658,13 @@ def read_table(path: str | os.PathLike) -> list[dict]:
         rows = list(csv.DictReader(f))
     for r in rows:
         for k, v in r.items():
-            if k in ("method", "reason"):
+            if k in ("method", "reason", "evaluation"):
                 continue
             if v in ("true", "false"):
                 r[k] = v == "true"
             else:
                 try:
-                    r[k] = int(v) if k in ("gait_index", "iterations", "qp_status_max") else float(v)
+                    r[k] = int(v) if k in ("gait_index", "iterations", "qp_status_max") and v != "nan" else float(v)
                 except ValueError:
                     pass
     return rows
@@ -571,16 +678,38 @@ def collect(out: Path, cfg: SweepConfig, timing: dict | None = None) -> dict:
     for p in parts:
         with open(p, newline="") as f:
             rows += list(csv.DictReader(f))
+    if cfg.refine_stride is not None and not _refine_tasks(cfg, out / "parts"):
+        rows += inferred_rows(cfg, out / "parts")
     order = {m: i for i, m in enumerate(cfg.methods)}
     rows.sort(key=lambda r: (int(r["gait_index"]), order.get(r["method"], len(order))))
     _write_atomic(out / "table.csv", _rows_text(table_columns(cfg), rows))
     merge_mjx_columns(out)
     rows = read_table(out / "table.csv")
     summary = summarize(rows, cfg)
+    evaluated = {m: sum(r["evaluation"] == "evaluated" for r in rows if r["method"] == m) for m in cfg.methods}
+    summary["grid_size"] = len(cfg.rows)
+    summary["evaluated"] = len({r["gait_index"] for r in rows if r["evaluation"] == "evaluated"})
+    summary["evaluated_per_method"] = evaluated
     summary.update(timing or {"gaits_per_second": None})
     summary["complete"] = len(rows) == len(cfg.rows) * len(cfg.methods)
     _write_atomic(out / "summary.json", json.dumps(summary, indent=2, default=str))
     return summary
+
+
+def inferred_rows(cfg: SweepConfig, parts: str | os.PathLike) -> list[dict]:
+    """The rows a complete refinement did not plan: each gait's reason inferred
+    from the uniform cell around it (:func:`jaxcam.refine.infer`), its margins NaN."""
+    base = dict(gait.load_gait(cfg.gait)[2].get("params", {}) or {})
+    rows = []
+    for m, labels in refine_labels(cfg, parts).items():
+        for point, reason in refine.infer(cfg.refine_shape(), cfg.refine_stride, labels).items():
+            if point in labels:
+                continue
+            r = {c: "nan" for c in RESULT_COLUMNS + TIMING_COLUMNS}
+            r |= _gait_columns(cfg, base, cfg.gait_at(point)) | {"method": m, "evaluation": "inferred",
+                                                                  "reason": reason, "feasible": reason == "feasible"}
+            rows.append({k: _fmt(v) for k, v in r.items()})
+    return rows
 
 
 def merge_mjx_columns(out: Path) -> None:

@@ -6,16 +6,27 @@ import jaxcam
 
 jax.config.update("jax_enable_x64", True)
 
-# Under pytest-xdist (`-n auto --dist loadgroup`, the README's test command)
-# each test file runs on one worker, so its module fixtures compile once; the
-# files that share the session fixture `straight` (a sweep) share a worker too.
-XDIST_GROUPS = {"test_validate_mjx": "test_sweep"}
+# Under pytest-xdist (`-n auto --dist loadgroup --no-loadscope-reorder`, the README's test command)
+# each test file runs on one worker, so its module fixtures compile once; a
+# long test with no fixture of its file's gets a group of its own. The groups
+# go out longest first (the worker that finishes takes the next; xdist's own
+# reorder, by test count, is off), so that two workers end together; the order
+# is that of the measured cold durations (issue 19).
+OWN_GROUP = {"test_vmap_equals_loop_and_forward_derivative_matches_finite_differences": "test_planner_vmap"}
+LONGEST_FIRST = ["test_planner_vmap", "test_planner", "test_validate_mjx", "test_sweep", "test_pipeline",
+                 "test_block_inverse", "test_rollout", "test_ik", "test_admm", "test_operators", "test_kinematics",
+                 "test_dcm"]
 
 
 def pytest_collection_modifyitems(config, items):
+    if not config.pluginmanager.hasplugin("xdist"):
+        return
+    group = {}
     for item in items:
-        stem = item.path.stem
-        item.add_marker(pytest.mark.xdist_group(XDIST_GROUPS.get(stem, stem)))
+        group[item] = OWN_GROUP.get(item.originalname, item.path.stem)
+        item.add_marker(pytest.mark.xdist_group(group[item]))
+    rank = {g: i for i, g in enumerate(LONGEST_FIRST)}
+    items.sort(key=lambda it: rank.get(group[it], len(rank)))  # stable: each file's own order kept
 
 
 @pytest.fixture(scope="session")

@@ -70,3 +70,34 @@ def test_second_process_hits_the_cache_bit_identically(tmp_path):
     assert second["out"] == first["out"]  # the same executable: bit-identical
     off = _child("off")
     assert off["dir"] == "None" and off["out"] == first["out"]
+
+
+def test_stored_executable_loads_without_tracing(tmp_path, monkeypatch):
+    """cache.load_or_compile: the second call loads the serialized executable (no
+    tracing, bit-identical results); another key or shape compiles; a torn file recompiles."""
+    import jax
+    import jax.numpy as jnp
+    import numpy as np
+
+    monkeypatch.setattr(cache, "_active", tmp_path)
+    traced = []
+
+    def make():  # a new function object each time: nothing cached in this process
+        def f(x):
+            traced.append(1)
+            return {"y": jnp.cumsum(jnp.sin(x) ** 2) @ jnp.outer(x, x)}
+        return jax.jit(f)
+
+    x = jnp.linspace(0.0, 1.0, 7)
+    exe1, _, loaded1 = cache.load_or_compile(make(), (x,), "law")
+    exe2, _, loaded2 = cache.load_or_compile(make(), (x,), "law")
+    assert (loaded1, loaded2, len(traced)) == (False, True, 1)
+    np.testing.assert_array_equal(exe2(x)["y"], exe1(x)["y"])
+    assert not cache.load_or_compile(make(), (x,), "other")[2]
+    assert not cache.load_or_compile(make(), (jnp.linspace(0.0, 1.0, 8),), "law")[2]
+    for f in (tmp_path / "executables").glob("*.pkl"):
+        f.write_bytes(b"torn")
+    exe3, _, loaded3 = cache.load_or_compile(make(), (x,), "law")
+    assert not loaded3 and np.array_equal(exe3(x)["y"], exe1(x)["y"])
+    monkeypatch.setattr(cache, "_active", None)  # cache off: always compiled
+    assert not cache.load_or_compile(make(), (x,), "law")[2]

@@ -107,8 +107,11 @@ def test_predicted_warm_start_changes_where_the_ik_starts_not_where_it_ends(plan
     assert float(np.mean(dyn.ik_iterations)) < float(np.mean(its)) - 0.5
 
 
-def test_vmap_equals_loop_and_forward_derivative_matches_finite_differences(talos, plans):
-    model, p, _, _ = plans
+def test_vmap_equals_loop_and_forward_derivative_matches_finite_differences(talos):
+    # its own model and gait, not the `plans` fixture: under xdist this test runs on
+    # a worker of its own (tests/conftest.py), beside the rest of this file
+    model = planner.planner_model(talos)
+    p = gait.make_params(ST, step_length=0.2, t_ss=0.7, t_ds=0.2, t_settle=0.6, com_height=0.82)
 
     def score(step_length):
         q = dataclasses.replace(p, step_length=jnp.full((ST.n_steps,), step_length))  # traced, past the host checks

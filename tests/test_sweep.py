@@ -8,7 +8,7 @@ import pytest
 import yaml
 
 from jaxcam import cli, gait
-from jaxcam.sweep import REASONS, SweepConfigError, load_sweep, param_columns, read_table, run_sweep, table_columns
+from jaxcam.sweep import REASONS, RESULT_COLUMNS, SweepConfigError, load_sweep, param_columns, read_table, run_sweep, table_columns
 from tiny_sweep import POINTS, write_sweep
 
 NON_RESULT = {"seconds_per_gait"}
@@ -67,6 +67,9 @@ def test_reason_codes_and_no_nan_leak(straight):
                 assert a[k] == b[k], k
         assert a["feasible"] and a["reason"] == "feasible"
     assert summary["reason_counts"]["baseline"]["ik_unreachable"] == 1
+    # the unreachable gait leaves Algorithm 1's loop at its first iteration (its QPs get no
+    # iterations), so it holds no one in its chunk; it is not reported converged
+    assert by[(1, "cam")]["iterations"] == 1 and not by[(1, "cam")]["converged"]
     assert summary["max_feasible_speed"]["baseline"] == pytest.approx(0.25)
 
     # a velocity limit far below what walking needs: every reachable gait fails on it;
@@ -145,6 +148,12 @@ def test_cli_sweep_prints_the_summary(straight, capsys):
     ({"limits": {"tau_scale": -1}}, r"limits.tau_scale: -1.0 must be >= 1e-06"),
     ({"limits": {"limit_backoff": 1.5}}, r"limits.limit_backoff: 1.5 is outside the allowed range \(0, 1\]"),
     ({"limits": {"effort": 2}}, "limits.effort: unknown"),
+    ({"refine": {"stride": 4}}, "refine: needs a grid with exactly two axes .* sweep is a points list"),
+    ({"refine": {"levels": 3}}, "refine: .* must be a mapping with stride"),
+    ({"points": None, "grid": {"step_length": [0.1, 0.2], "step_duration": [0.8, 0.9]}, "refine": {"stride": 3}},
+     "refine.stride: 3 must be a power of two"),
+    ({"points": None, "grid": {"step_length": [0.1, 0.2], "step_duration": 0.9}, "refine": {"stride": 2}},
+     "refine: needs a grid with exactly two axes of more than one value .*grid has 1"),
 ])
 def test_bad_sweep_configs_are_refused_with_the_field(tmp_path, over, match, capsys):
     p = _write(tmp_path, "bad", **over)
@@ -154,10 +163,49 @@ def test_bad_sweep_configs_are_refused_with_the_field(tmp_path, over, match, cap
     assert "error:" in capsys.readouterr().err
 
 
+GRID = {"step_length": {"start": 0.1, "stop": 0.9, "num": 9}, "step_duration": {"start": 0.5, "stop": 1.1, "num": 3},
+        "ds_share": 0.22}
+
+
+def test_refined_sweep_matches_brute_force_and_resumes(straight):
+    """A refined grid against the brute-force one (the baseline: the cheapest planner, the
+    refinement is the same for every method): the planned rows are the brute-force rows, the
+    inferred ones have their reasons, the frontier and the fastest gait are the same; an
+    interrupted refinement resumes to the same table."""
+    from jaxcam.maps import _frontier
+
+    tmp, _, _, _ = straight
+    brute = load_sweep(_write(tmp, "grid_brute", methods=["baseline"], points=None, grid=GRID))
+    fine = load_sweep(_write(tmp, "grid_refined", methods=["baseline"], points=None, grid=GRID, refine={"stride": 4}))
+    sb = run_sweep(brute, tmp / "grid_brute", progress=False)
+    whole = run_sweep(fine, tmp / "grid_whole", progress=False)
+    first = run_sweep(fine, tmp / "grid_refined", progress=False, max_chunks=3)  # interrupted in level 0 or 1
+    assert not first["complete"]
+    sr = run_sweep(fine, tmp / "grid_refined", resume=True, progress=False)
+    assert sr["complete"] and sr["grid_size"] == 27 == sb["grid_size"] and sb["evaluated"] == 27
+    assert 0 < sr["evaluated"] == whole["evaluated"] < 27
+    assert _results(read_table(tmp / "grid_refined" / "table.csv")) == _results(read_table(tmp / "grid_whole" / "table.csv"))
+    rb, rr = read_table(tmp / "grid_brute" / "table.csv"), read_table(tmp / "grid_refined" / "table.csv")
+    assert [r["gait_index"] for r in rr] == [r["gait_index"] for r in rb]
+    for a, b in zip(rr, rb):
+        assert a["reason"] == b["reason"] and a["feasible"] == b["feasible"], (a, b)
+        if a["evaluation"] == "inferred":
+            assert math.isnan(a["qdot_ratio_max"])
+            continue
+        for k in RESULT_COLUMNS:
+            if isinstance(b[k], float) and math.isfinite(b[k]):
+                assert a[k] == pytest.approx(b[k], rel=1e-9, abs=1e-12), k
+    assert {r["evaluation"] for r in rr} == {"evaluated", "inferred"}
+    for f, g in zip(_frontier(rr), _frontier(rb)):
+        np.testing.assert_array_equal(f, g)
+    assert sr["max_feasible_speed"] == sb["max_feasible_speed"]
+    assert cli.main(["plot", str(tmp / "grid_refined")]) == 0  # inferred tiles drawn apart
+
+
 def test_grid_expansion_and_derived_timings(tmp_path):
     p = _write(tmp_path, "grid", points=None)
     cfg_d = yaml.safe_load(p.read_text())
-    cfg_d.pop("points")
+    cfg_d.pop("points", None)
     cfg_d["grid"] = {"step_length": {"start": 0.1, "stop": 0.3, "num": 3}, "step_duration": [0.8, 1.0],
                      "ds_share": 0.25}
     p.write_text(yaml.safe_dump(cfg_d, sort_keys=False))

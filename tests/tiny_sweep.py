@@ -15,11 +15,13 @@ POINTS = [{"step_length": 0.15, "step_duration": 0.9}, {"step_length": 1.2, "ste
 
 
 def write_sweep(tmp_path, name, **over):
-    """Write the tiny gait and a sweep YAML over it (``over`` replaces sweep fields); returns the YAML path."""
+    """Write the tiny gait and a sweep YAML over it (``over`` replaces sweep fields, None drops one);
+    returns the YAML path."""
     g = tmp_path / "tiny_gait.yaml"
     g.write_text(yaml.safe_dump(GAIT))
     cfg = {"gait": str(g), "robot": "talos", "methods": ["baseline", "cam"], "max_iter": 6, "tol": 1e-4, "chunk": 2,
            "per_interval": 3, "cop_margin": 0.01, "points": POINTS} | over
+    cfg = {k: v for k, v in cfg.items() if v is not None}
     p = tmp_path / f"{name}.yaml"
     p.write_text(yaml.safe_dump(cfg))
     return p

@@ -1,6 +1,9 @@
-# The full speed-feasibility map of Talos: 101 x 100 = 10,100 gaits x 2 methods.
+# The full speed-feasibility map of Talos: 101 x 100 = 10,100 gaits x 2 methods,
+# refined: each method plans every 8th gait on both axes, then only the cells
+# whose verdict changes, down to the grid's spacing (the rest inferred).
 #   jaxcam sweep configs/sweeps/full.yaml --out results/sweep_full [--resume]
-# Hours on two cores (see the README); interrupt it at will, --resume goes on.
+# Interrupt it at will, --resume goes on. Without the refine block every gait is
+# planned (hours on two cores).
 gait: ../gaits/sweep_walk.yaml
 robot: talos
 methods: [baseline, cam]
@@ -16,3 +19,5 @@ grid:
   step_length: {start: 0.05, stop: 0.60, num: 101}   # 5.5 mm apart
   step_duration: {start: 0.5, stop: 1.3, num: 100}   # 8 ms apart
   ds_share: 0.22
+refine:
+  stride: 8          # the coarse lattice: every 8th gait on each axis (44 mm, 65 ms)

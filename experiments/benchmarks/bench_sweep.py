@@ -1,54 +1,145 @@
-"""Benchmark: gaits/s of the full sweep (configs/sweeps/full.yaml) on this machine.
+"""Benchmark: the full sweep (configs/sweeps/full.yaml), brute force on a sample and refined in full.
 
-    python experiments/benchmarks/bench_sweep.py [--sample 128] [--out results/bench_sweep]
+    python experiments/benchmarks/bench_sweep.py [--sample 128] [--refined] [--columns 0.6,0.9,1.2]
+                                                 [--workers 0] [--out results/bench_sweep] [--resume]
 
-Runs a random sample of the full grid's gaits (fixed seed) with the full
-config's settings and chunk size, both methods, and prints the steady-state
-gaits/s (compile apart), the wall time, and the wall time the whole grid
-would take at that rate. The anchor: the paper's 6.87 ms per plan.
+* ``--sample N``: a random sample of the full grid's gaits (fixed seed), every
+  gait planned (brute force) with the full config's settings and chunk size,
+  both methods: steady-state gaits/s (compile apart), wall time, and the time
+  the whole grid would take by brute force at that rate. 0 skips it.
+* ``--refined``: the whole grid with its ``refine:`` block (the full-resolution
+  frontier): wall time, gaits planned (``evaluated``) of ``grid_size``, the
+  maximum feasible speed per method.
+* ``--columns T,...``: brute force over every step length at these step
+  durations (the grid's nearest), compared with the refined table: per method
+  and column the longest feasible step, and the rows whose reason differs.
+
+Each part goes to its own folder under ``--out`` (``--resume`` goes on with an
+interrupted one) and bench_sweep.json collects the numbers, with the peak
+resident memory of this process and of its worker processes. Run it once
+with an empty compilation cache (``JAXCAM_CACHE_DIR=/tmp/empty``) and once
+warm to get both compile times. The anchor: the issue's 0.72 gaits/s for the
+brute-force full grid (both methods, one process, before the refinement).
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import resource
+import time
 from pathlib import Path
 
 import numpy as np
 import yaml
 
-from jaxcam.sweep import load_sweep, run_sweep
+from jaxcam.maps import _frontier
+from jaxcam.sweep import load_sweep, read_table, run_sweep
+
+ANCHOR = "issue 19: 0.72 gaits/s, brute force, both methods, one process (4 h for full.yaml)"
+
+
+def _sub_sweep(full, out: Path, name: str, rows=None, refine: bool = False) -> Path:
+    """A sweep YAML beside the results: the full config on ``rows`` (a points list), or the full grid."""
+    raw = dict(full.raw)
+    raw["gait"] = str(Path(full.gait).resolve())
+    if rows is not None:
+        raw.pop("grid", None)
+        raw.pop("refine", None)
+        raw["points"] = list(rows)
+    elif not refine:
+        raw.pop("refine", None)
+    folder = out / name
+    folder.mkdir(parents=True, exist_ok=True)
+    path = folder / f"{name}.yaml"
+    path.write_text(yaml.safe_dump(raw, sort_keys=False))
+    return path
+
+
+def _peak_mb() -> dict:
+    self_kb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+    child_kb = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss
+    return {"peak_rss_mb_main": self_kb / 1024, "peak_rss_mb_worker": child_kb / 1024}
+
+
+def _run(path: Path, workers: int, resume: bool) -> dict:
+    t0 = time.perf_counter()
+    s = run_sweep(load_sweep(path), path.parent, resume=resume, progress=True, workers=workers)
+    s["bench_wall_seconds"] = time.perf_counter() - t0
+    return s
 
 
 def main():
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--config", default="configs/sweeps/full.yaml")
     ap.add_argument("--sample", type=int, default=128)
+    ap.add_argument("--refined", action="store_true")
+    ap.add_argument("--columns", default="", help="step durations (s) of brute-force columns, comma separated")
+    ap.add_argument("--workers", type=int, default=0, help="worker processes (0: one per core)")
     ap.add_argument("--out", default="results/bench_sweep")
+    ap.add_argument("--resume", action="store_true")
     args = ap.parse_args()
     full = load_sweep(args.config)
-    rng = np.random.default_rng(0)
-    pick = np.sort(rng.choice(len(full.rows), size=min(args.sample, len(full.rows)), replace=False))
-    raw = dict(full.raw)
-    raw.pop("grid", None)
-    raw["gait"] = str(Path(full.gait).resolve())
-    raw["points"] = [full.rows[i] for i in pick]
     out = Path(args.out)
+    report = {"config": args.config, "grid_size": len(full.rows), "methods": list(full.methods),
+              "chunk": full.chunk, "anchor": ANCHOR}
+
+    if args.sample:
+        rng = np.random.default_rng(0)
+        pick = np.sort(rng.choice(len(full.rows), size=min(args.sample, len(full.rows)), replace=False))
+        s = _run(_sub_sweep(full, out, "sample", [full.rows[i] for i in pick]), args.workers, args.resume)
+        rate = s["gaits_per_second"]
+        report["brute_force_sample"] = {
+            "gaits": len(pick), "workers": s["workers"], "gaits_per_second": rate,
+            "plans_per_second": s["plans_per_second"], "compile_seconds": s["compile_seconds"],
+            "wall_seconds": s["bench_wall_seconds"],
+            "full_grid_hours_at_this_rate": len(full.rows) / rate / 3600 if rate else None,
+            "x_anchor": rate / 0.72 if rate else None, "reason_counts": s["reason_counts"],
+        }
+
+    if args.refined:
+        s = _run(_sub_sweep(full, out, "refined", refine=True), args.workers, args.resume)
+        report["refined"] = {
+            "complete": s["complete"], "grid_size": s["grid_size"], "evaluated": s["evaluated"],
+            "evaluated_per_method": s["evaluated_per_method"], "workers": s["workers"],
+            "wall_seconds": s["bench_wall_seconds"], "compile_seconds": s["compile_seconds"],
+            "gaits_per_second_planned": s["gaits_per_second"],
+            "grid_gaits_per_second": len(full.rows) / s["bench_wall_seconds"],
+            "max_feasible_speed": s["max_feasible_speed"], "reason_counts": s["reason_counts"],
+        }
+
+    if args.columns:
+        T_all = np.array([r["t_ss"] + r["t_ds"] for r in full.rows])
+        wanted = [float(t) for t in args.columns.split(",")]
+        Ts = sorted({float(T_all[np.argmin(np.abs(T_all - t))]) for t in wanted})
+        idx = [i for i, T in enumerate(T_all) if any(abs(T - t) < 1e-9 for t in Ts)]
+        s = _run(_sub_sweep(full, out, "columns", [full.rows[i] for i in idx]), args.workers, args.resume)
+        cols = read_table(out / "columns" / "table.csv")
+        ref_path = out / "refined" / "table.csv"
+        ref = read_table(ref_path) if ref_path.is_file() else []
+        comp = {"step_durations": Ts, "gaits": len(idx), "wall_seconds": s["bench_wall_seconds"], "per_method": {}}
+        for m in full.methods:
+            mine = [r for r in cols if r["method"] == m]
+            fx, fy = _frontier(mine)
+            row = {"brute_longest_feasible_step": dict(zip(map(float, fy), map(float, fx)))}
+            if ref:
+                on = [r for r in ref if r["method"] == m and any(abs(r["step_duration"] - t) < 1e-9 for t in Ts)]
+                rx, ry = _frontier(on)
+                row["refined_longest_feasible_step"] = dict(zip(map(float, ry), map(float, rx)))
+                key = lambda r: (round(r["step_length"], 9), round(r["step_duration"], 9))  # noqa: E731
+                by = {key(r): r for r in on}
+                diff = [r for r in mine if by.get(key(r), {}).get("reason") != r["reason"]]
+                row["reason_differs"] = [{"step_length": r["step_length"], "step_duration": r["step_duration"],
+                                          "brute": r["reason"], "refined": by.get(key(r), {}).get("reason"),
+                                          "refined_evaluation": by.get(key(r), {}).get("evaluation")} for r in diff]
+                row["frontier_identical"] = row["brute_longest_feasible_step"] == row["refined_longest_feasible_step"]
+            comp["per_method"][m] = row
+        report["columns"] = comp
+
+    report |= _peak_mb()
+    print(json.dumps(report, indent=2, default=str))
     out.mkdir(parents=True, exist_ok=True)
-    cfg_path = out / "sample.yaml"
-    cfg_path.write_text(yaml.safe_dump(raw, sort_keys=False))
-    s = run_sweep(load_sweep(cfg_path), out, progress=True)
-    rate = s["gaits_per_second"]
-    row = {
-        "sample_gaits": len(pick), "methods": list(full.methods), "chunk": full.chunk,
-        "gaits_per_second": rate, "plans_per_second": s["plans_per_second"],
-        "ms_per_plan": 1e3 / s["plans_per_second"], "compile_seconds": s["compile_seconds"],
-        "wall_seconds": s["wall_seconds"], "full_grid_gaits": len(full.rows),
-        "full_grid_hours_at_this_rate": len(full.rows) / rate / 3600 + s["compile_seconds"] / 3600,
-        "reason_counts": s["reason_counts"], "anchor": s["anchor"],
-    }
-    print(json.dumps(row, indent=2))
-    (out / "bench_sweep.json").write_text(json.dumps(row, indent=2))
+    (out / "bench_sweep.json").write_text(json.dumps(report, indent=2, default=str))
 
 
 if __name__ == "__main__":
