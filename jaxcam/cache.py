@@ -132,6 +132,21 @@ def tree_digest(tree) -> str:
     return h.hexdigest()
 
 
+def _init_custom_calls() -> None:
+    """Register jaxlib's LAPACK kernels, as lowering a linear solve does: a
+    process that loads an executable without lowering anything would
+    otherwise call into unregistered kernels (a segfault, measured)."""
+    try:
+        from jax._src.lib import lapack
+
+        lapack._lapack.initialize()
+    except (ImportError, AttributeError):  # another jaxlib layout: lower a solve instead
+        import jax
+        import jax.numpy as jnp
+
+        jax.jit(jnp.linalg.solve).lower(jnp.eye(2), jnp.ones(2))
+
+
 def load_or_compile(fn, args: tuple, key: str):
     """``fn.lower(*args).compile()``, kept on disk as a whole executable.
 
@@ -141,8 +156,9 @@ def load_or_compile(fn, args: tuple, key: str):
     (``jax.experimental.serialize_executable``) under a digest of ``key``
     (what the traced function closes over: robot, gait structure, method,
     static sizes), the argument shapes and :func:`source_digest`, and a
-    repeat run loads it without tracing. Returns (executable, seconds spent
-    compiling or loading, whether it was loaded)."""
+    repeat run loads it without tracing. A changed source file changes the
+    digest, so after an edit these programs compile in full once. Returns
+    (executable, seconds spent compiling or loading, whether it was loaded)."""
     import pickle
     import time
 
@@ -160,6 +176,7 @@ def load_or_compile(fn, args: tuple, key: str):
 
     def load():
         try:
+            _init_custom_calls()
             payload, in_tree, out_tree = pickle.loads(path.read_bytes())
             return se.deserialize_and_load(payload, in_tree, out_tree)
         except Exception:  # a torn or foreign file: compile instead
@@ -170,7 +187,15 @@ def load_or_compile(fn, args: tuple, key: str):
     with compile_lock(digest):
         if path.is_file() and (exe := load()) is not None:  # another process wrote it meanwhile
             return exe, time.perf_counter() - t0, True
-        exe = fn.lower(*args).compile()
+        # compiled afresh, not loaded from the XLA cache above: an executable that
+        # came from there serializes without some of its functions (measured:
+        # "Function add_add_fusion.2 not found" on loading it)
+        xla_cache = jax.config.jax_enable_compilation_cache
+        jax.config.update("jax_enable_compilation_cache", False)
+        try:
+            exe = fn.lower(*args).compile()
+        finally:
+            jax.config.update("jax_enable_compilation_cache", xla_cache)
         try:
             blob = pickle.dumps(se.serialize(exe))
             path.parent.mkdir(parents=True, exist_ok=True)

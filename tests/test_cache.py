@@ -19,6 +19,12 @@ import numpy as np
 import jax, jax.numpy as jnp
 import jaxcam
 from jaxcam import centroidal
+from jaxcam.cache import load_or_compile
+# first, before anything is lowered in this process: a stored executable with a LAPACK
+# call (a second process loads it; its kernels must be registered without lowering)
+A, b = 2.0 * jnp.eye(3) + 0.1, jnp.arange(3.0)
+solve, _, loaded = load_or_compile(jax.jit(jnp.linalg.solve), (A, b), "test_cache child solve")
+x = np.asarray(solve(A, b))
 robot = jaxcam.load_robot("talos")
 q = np.tile(robot.q_nominal, (4, 1)) + 0.01 * np.arange(4)[:, None]
 f = jax.jit(jax.vmap(lambda x: centroidal.centroidal_momentum_matrix(robot.kin, x)))
@@ -27,7 +33,8 @@ t0 = time.perf_counter()
 exe = lowered.compile()
 dt = time.perf_counter() - t0
 out = np.asarray(exe(jnp.asarray(q)))
-print(json.dumps({"compile_seconds": dt, "dir": str(jaxcam.CACHE_DIR), "out": out.ravel().tolist()}))
+print(json.dumps({"compile_seconds": dt, "dir": str(jaxcam.CACHE_DIR), "out": out.ravel().tolist(),
+                  "solve_loaded": loaded, "solve": x.tolist()}))
 """
 
 
@@ -68,6 +75,7 @@ def test_second_process_hits_the_cache_bit_identically(tmp_path):
     assert second["compile_seconds"] < 0.25 * first["compile_seconds"], (first["compile_seconds"],
                                                                          second["compile_seconds"])
     assert second["out"] == first["out"]  # the same executable: bit-identical
+    assert (first["solve_loaded"], second["solve_loaded"]) == (False, True) and second["solve"] == first["solve"]
     off = _child("off")
     assert off["dir"] == "None" and off["out"] == first["out"]
 

@@ -11,13 +11,18 @@ from jaxcam.mjx_validate import AGREEMENT, agreement, choose_gaits, format_agree
 from jaxcam.sweep import collect, read_table
 
 
+# the baseline: the cheapest planner to compile, and the method whose CoP error (eq. 6)
+# MJX must reproduce; the CAM-aware plans are rolled out by `jaxcam validate` the same way
+METHOD = "baseline"
+
+
 @pytest.fixture(scope="module")
 def validated(straight, tmp_path_factory):
-    """The shared tiny sweep (conftest), copied, then `jaxcam validate --method cam` on it."""
+    """The shared tiny sweep (conftest), copied, then `jaxcam validate --method baseline` on it."""
     tmp, cfg, _, before = straight
     out = tmp_path_factory.mktemp("mjx") / "sweep"
     shutil.copytree(tmp / "straight", out)
-    code = cli.main(["validate", str(out), "--n", "2", "--method", "cam", "--batch", "2", "--no-progress", "--json"])
+    code = cli.main(["validate", str(out), "--n", "2", "--method", METHOD, "--batch", "2", "--no-progress", "--json"])
     return cfg, out, before, code
 
 
@@ -29,11 +34,11 @@ def test_validate_writes_the_mjx_columns_and_summary(validated):
                             "mjx_success"]
     feasible = {(r["gait_index"], r["method"]) for r in before if r["feasible"]}
     gaits = sorted({r["gait_index"] for r in mjx})
-    cam_ok = [r for r in before if r["method"] == "cam" and r["feasible"]]
-    assert len(gaits) == min(2, len(cam_ok)) and 1 not in gaits  # the unreachable 1.2 m step is never rolled out
-    assert all((g, "cam") in feasible for g in gaits)
-    assert max(cam_ok, key=lambda r: (r["speed"], -r["gait_index"]))["gait_index"] in gaits  # the fastest
-    assert {r["method"] for r in mjx} == {"cam"} and len(mjx) == 2
+    ok = [r for r in before if r["method"] == METHOD and r["feasible"]]
+    assert len(gaits) == min(2, len(ok)) and 1 not in gaits  # the unreachable 1.2 m step is never rolled out
+    assert all((g, METHOD) in feasible for g in gaits)
+    assert max(ok, key=lambda r: (r["speed"], -r["gait_index"]))["gait_index"] in gaits  # the fastest
+    assert {r["method"] for r in mjx} == {METHOD} and len(mjx) == 2
     for r in mjx:
         assert r["sweep_feasible"] == ((r["gait_index"], r["method"]) in feasible)
         assert r["mjx_ok"] and not r["mjx_fell"], r  # short, slow steps: Talos walks them
@@ -42,7 +47,7 @@ def test_validate_writes_the_mjx_columns_and_summary(validated):
         assert r["mjx_success"] == mjx_success(r)
     # the confusion table of the sweep's verdicts against the MJX outcomes
     agree = json.loads((out / AGREEMENT).read_text())
-    c = agree["per_method"]["cam"]
+    c = agree["per_method"][METHOD]
     assert c["validated"] == 2 and sum(c[k] for k in c if k.endswith(("_success", "_failure"))) == 2
     assert c["feasible_success"] == sum(r["mjx_success"] for r in mjx)
     # the physics: the CoP measured from MJX's contact forces deviates from the desired
@@ -56,9 +61,9 @@ def test_validate_writes_the_mjx_columns_and_summary(validated):
     nan = lambda v: "nan" if isinstance(v, float) and np.isnan(v) else v  # noqa: E731
     for a, b in zip(after, before):
         assert {k: nan(v) for k, v in a.items() if not k.startswith("mjx_")} == {k: nan(v) for k, v in b.items()}
-        assert (a["mjx_ok"] != "") == (a["gait_index"] in gaits and a["method"] == "cam")
+        assert (a["mjx_ok"] != "") == (a["gait_index"] in gaits and a["method"] == METHOD)
     summary = json.loads((out / "mjx_summary.json").read_text())
-    for m in ("cam",):
+    for m in (METHOD,):
         pm = summary["per_method"][m]
         sf = [r for r in mjx if r["method"] == m and r["sweep_feasible"]]
         assert pm["sweep_feasible"] == len(sf) and pm["mjx_passed"] == sum(r["mjx_ok"] for r in sf)
