@@ -1,7 +1,7 @@
 """Benchmark: the full sweep (configs/sweeps/full.yaml), brute force on a sample and refined in full.
 
     python experiments/benchmarks/bench_sweep.py [--sample 128] [--refined] [--columns 0.6,0.9,1.2]
-                                                 [--workers 0] [--out results/bench_sweep] [--resume]
+                                                 [--methods baseline,cam] [--workers 0] [--out results/bench_sweep] [--resume]
 
 * ``--sample N``: a random sample of the full grid's gaits (fixed seed), every
   gait planned (brute force) with the full config's settings and chunk size,
@@ -13,6 +13,9 @@
 * ``--columns T,...``: brute force over every step length at these step
   durations (the grid's nearest), compared with the refined table: per method
   and column the longest feasible step, and the rows whose reason differs.
+
+``--methods`` plans only these of the config's methods (each method's
+refinement is its own, so one method's frontier is measured alone).
 
 Each part goes to its own folder under ``--out`` (``--resume`` goes on with an
 interrupted one) and bench_sweep.json collects the numbers, with the peak
@@ -41,7 +44,7 @@ ANCHOR = "issue 19: 0.72 gaits/s, brute force, both methods, one process (4 h fo
 
 def _sub_sweep(full, out: Path, name: str, rows=None, refine: bool = False) -> Path:
     """A sweep YAML beside the results: the full config on ``rows`` (a points list), or the full grid."""
-    raw = dict(full.raw)
+    raw = dict(full.raw) | {"methods": list(full.methods)}
     raw["gait"] = str(Path(full.gait).resolve())
     if rows is not None:
         raw.pop("grid", None)
@@ -75,11 +78,16 @@ def main():
     ap.add_argument("--sample", type=int, default=128)
     ap.add_argument("--refined", action="store_true")
     ap.add_argument("--columns", default="", help="step durations (s) of brute-force columns, comma separated")
+    ap.add_argument("--methods", default="", help="a subset of the config's methods, comma separated")
     ap.add_argument("--workers", type=int, default=0, help="worker processes (0: one per core)")
     ap.add_argument("--out", default="results/bench_sweep")
     ap.add_argument("--resume", action="store_true")
     args = ap.parse_args()
     full = load_sweep(args.config)
+    if args.methods:
+        import dataclasses
+
+        full = dataclasses.replace(full, methods=tuple(m for m in args.methods.split(",") if m in full.methods))
     out = Path(args.out)
     report = {"config": args.config, "grid_size": len(full.rows), "methods": list(full.methods),
               "chunk": full.chunk, "anchor": ANCHOR}
