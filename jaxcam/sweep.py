@@ -501,21 +501,29 @@ def task_order(by_method: dict[str, list]) -> list:
     return [by_method[m][0] for m in ms] + [t for m in reversed(ms) for t in by_method[m][1:]]
 
 
-def refine_labels(cfg: SweepConfig, parts: str | os.PathLike) -> dict[str, dict[tuple[int, int], str]]:
-    """Per method, the reason of every gait a refinement level planned (from its part files)."""
+def _labels_of(cfg: SweepConfig, rows: list[dict]) -> dict[str, dict[tuple[int, int], str]]:
+    """Per method, the reason of every planned row, by its grid point."""
     labels: dict[str, dict] = {m: {} for m in cfg.methods}
-    for p in Path(parts).glob("part_r*.csv"):
-        mt = PART_RE.fullmatch(p.name)
-        if mt and mt.group(3) in labels:
-            with open(p, newline="") as f:
-                for r in csv.DictReader(f):
-                    labels[mt.group(3)][cfg.grid_point(int(r["gait_index"]))] = r["reason"]
+    for r in rows:
+        if r["method"] in labels:
+            labels[r["method"]][cfg.grid_point(int(r["gait_index"]))] = r["reason"]
     return labels
 
 
-def _refine_tasks(cfg: SweepConfig, parts: Path) -> dict[str, list]:
-    """Per method, the missing tasks of its next refinement level (empty: the method's refinement is done)."""
-    labels = refine_labels(cfg, parts)
+def refine_labels(cfg: SweepConfig, parts: str | os.PathLike) -> dict[str, dict[tuple[int, int], str]]:
+    """Per method, the reason of every gait a refinement level planned (from its part files)."""
+    rows = []
+    for p in Path(parts).glob("part_r*.csv"):
+        if PART_RE.fullmatch(p.name):
+            with open(p, newline="") as f:
+                rows += list(csv.DictReader(f))
+    return _labels_of(cfg, rows)
+
+
+def _refine_tasks(cfg: SweepConfig, parts: Path, labels: dict | None = None) -> dict[str, list]:
+    """Per method, the missing tasks of its next refinement level (empty: the method's
+    refinement is done); ``labels``: :func:`refine_labels`, when the caller has them."""
+    labels = refine_labels(cfg, parts) if labels is None else labels
     by_method = {}
     for m in cfg.methods:
         nxt = refine.schedule(cfg.refine_shape(), cfg.refine_stride, labels[m])
@@ -678,8 +686,10 @@ def collect(out: Path, cfg: SweepConfig, timing: dict | None = None) -> dict:
     for p in parts:
         with open(p, newline="") as f:
             rows += list(csv.DictReader(f))
-    if cfg.refine_stride is not None and not _refine_tasks(cfg, out / "parts"):
-        rows += inferred_rows(cfg, out / "parts")
+    if cfg.refine_stride is not None:  # the parts just read are the refinement's, all of them
+        labels = _labels_of(cfg, rows)
+        if not _refine_tasks(cfg, out / "parts", labels):
+            rows += inferred_rows(cfg, labels)
     order = {m: i for i, m in enumerate(cfg.methods)}
     rows.sort(key=lambda r: (int(r["gait_index"]), order.get(r["method"], len(order))))
     _write_atomic(out / "table.csv", _rows_text(table_columns(cfg), rows))
@@ -696,12 +706,13 @@ def collect(out: Path, cfg: SweepConfig, timing: dict | None = None) -> dict:
     return summary
 
 
-def inferred_rows(cfg: SweepConfig, parts: str | os.PathLike) -> list[dict]:
-    """The rows a complete refinement did not plan: each gait's reason inferred
-    from the uniform cell around it (:func:`jaxcam.refine.infer`), its margins NaN."""
+def inferred_rows(cfg: SweepConfig, labels_by_method: dict) -> list[dict]:
+    """The rows a complete refinement did not plan (``labels_by_method``: the planned
+    reasons, :func:`refine_labels`): each gait's reason inferred from the uniform cell
+    around it (:func:`jaxcam.refine.infer`), its margins NaN."""
     base = dict(gait.load_gait(cfg.gait)[2].get("params", {}) or {})
     rows = []
-    for m, labels in refine_labels(cfg, parts).items():
+    for m, labels in labels_by_method.items():
         for point, reason in refine.infer(cfg.refine_shape(), cfg.refine_stride, labels).items():
             if point in labels:
                 continue
