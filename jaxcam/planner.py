@@ -379,12 +379,13 @@ class PlannerSettings(NamedTuple):
     # the swing QPs are flat along some directions of W (x is set to ~1e-1
     # relative at any eps while the cost is optimal to ~1e-4 relative and
     # the bounds are met to ~1e-3 rad/s): rho 1e-3 solves them in ~15
-    # iterations instead of ~280 (experiments/benchmarks/bench_qp.py). eps
-    # 1e-5, not 1e-4: warm-started from the previous iteration, a QP at 1e-4
-    # stops after its first residual check, so W moves a few ADMM steps per
-    # iteration and the offsets creep (2e-4 m an iteration after 12 on the
-    # sweep gait at 0.3 m in 0.7 s, never within tol 1e-4); at 1e-5 the same
-    # plan is within 1e-4 after 4 iterations. max_iter 4000: QPs whose joint
+    # iterations instead of ~280 (experiments/benchmarks/bench_qp.py); not
+    # polished (swing_qp.SWING_SOLVER says why). eps 1e-5, not 1e-4:
+    # warm-started from the previous iteration, a QP at 1e-4 stops after its
+    # first residual check, so W moves a few ADMM steps per iteration and the
+    # offsets creep (2e-4 m an iteration after 12 on the sweep gait at 0.3 m
+    # in 0.7 s, never within tol 1e-4); at 1e-5 the same plan is within 1e-4
+    # after 4 iterations. max_iter 4000: QPs whose joint
     # limits bind need up to ~1000 iterations at 1e-5 (unbound ones 5 to 30;
     # experiments/benchmarks/README.md)
     qp: ADMMSettings = ADMMSettings(rho=1e-3, eps_abs=1e-5, eps_rel=1e-5, max_iter=4000)
@@ -504,6 +505,25 @@ class PlanStart(NamedTuple):
     def of(cp: "CAMPlan") -> "PlanStart":
         """A converged plan's state: a warm start for a nearby problem."""
         return PlanStart(cp.delta_e_xy, cp.W, cp.qp)
+
+    def relative(self, p: gait.GaitParams, st: gait.GaitStructure) -> "PlanStart":
+        """This state with the swing (W and the QP's primal, the interior knots
+        of W) measured from gait ``p``'s Section III swing: the form that
+        carries to another gait (:meth:`at`). The offsets are per waypoint
+        already; the QP's duals are per constraint row."""
+        W0 = default_swing_waypoints(p, st, self.W.shape[1] // 3)
+        return PlanStart(self.delta_e_xy, self.W - W0, self.qp._replace(x=self.qp.x - _interior(W0)))
+
+    def at(self, p: gait.GaitParams, st: gait.GaitStructure) -> "PlanStart":
+        """A :meth:`relative` state put on gait ``p``'s swing: continuation, a
+        neighbouring gait's converged plan as this gait's start."""
+        W0 = default_swing_waypoints(p, st, self.W.shape[1] // 3)
+        return PlanStart(self.delta_e_xy, self.W + W0, self.qp._replace(x=self.qp.x + _interior(W0)))
+
+
+def _interior(W: jax.Array) -> jax.Array:
+    """(n_steps, 3 n_sw, 6) -> (n_steps, n): the swing QP's variables (the interior knots, row-major)."""
+    return W[:, swing.interior_mask(W.shape[1] // 3)].reshape(W.shape[0], -1)
 
 
 def plan_cam(model: PlannerModel, p: gait.GaitParams, st: gait.GaitStructure, method: str = "cam",

@@ -74,9 +74,14 @@ the swing QP is given at its samples (``limit_backoff``, default 0.98); all trac
 no recompile."""
 SWEEP_KEYS = {"gait", "robot", "methods", "max_iter", "chunk", "per_interval", "cop_margin", "limits", "grid",
               "points", "tol", "refine"}
-REFINE_KEYS = {"stride"}
+REFINE_KEYS = {"stride", "continuation"}
 """``refine:`` of a sweep YAML (:mod:`jaxcam.refine`): ``stride``, the coarse
-lattice's spacing in grid points, a power of two."""
+lattice's spacing in grid points, a power of two; ``continuation`` (default
+false): each gait a finer level plans starts Algorithm 1 from the converged
+state of its nearest gait planned at a coarser level (:func:`neighbour_starts`):
+fewer iterations, but not the cold start's plan (its swing ends centimetres
+away, its margins ~1 mm: Algorithm 1's fixed point depends on where it
+starts, tests/test_planner.py), so off unless asked for."""
 
 
 class SweepConfigError(ValueError):
@@ -103,6 +108,7 @@ class SweepConfig:
     raw: dict  # the YAML as read
     grid_shape: tuple[int, ...] | None = None  # points per grid axis, in the YAML's order (None: a points list)
     refine_stride: int | None = None  # frontier refinement (None: every gait planned)
+    continuation: bool = False  # refined: start from a planned neighbour's converged state
 
     def grid_point(self, g: int) -> tuple[int, int]:
         """Gait ``g``'s index pair on the two varying axes of a refined grid."""
@@ -242,15 +248,19 @@ def load_sweep(path: str | os.PathLike) -> SweepConfig:
             raise SweepConfigError("points: needs a list of {parameter: value} mappings")
         raw_rows = pts
         grid_shape = None
-    refine_stride = None
+    refine_stride, continuation = None, False
     if "refine" in cfg:
         ref = cfg["refine"]
         if not isinstance(ref, dict) or set(ref) - REFINE_KEYS or "stride" not in ref:
-            raise SweepConfigError(f"refine: {ref!r} must be a mapping with stride (e.g. refine: {{stride: 8}})")
+            raise SweepConfigError(f"refine: {ref!r} must be a mapping with stride and optionally continuation "
+                                   f"(e.g. refine: {{stride: 8}})")
         try:
             refine_stride = refine.check_stride(ref["stride"])
         except ValueError as e:
             raise SweepConfigError(str(e)) from e
+        continuation = ref.get("continuation", False)
+        if not isinstance(continuation, bool):
+            raise SweepConfigError(f"refine.continuation: {continuation!r} must be true or false")
         varying = [n for n in (grid_shape or ()) if n > 1]
         if len(varying) != 2:
             raise SweepConfigError(f"refine: needs a grid with exactly two axes of more than one value (this "
@@ -262,6 +272,7 @@ def load_sweep(path: str | os.PathLike) -> SweepConfig:
         max_iter=integer("max_iter", 5, 1), chunk=integer("chunk", 32, 1), per_interval=integer("per_interval", 8, 1),
         cop_margin=number(cfg, "cop_margin", 0.0, 0.0), **scales,
         tol=number(cfg, "tol", 1e-5, 0.0), rows=rows, raw=cfg, grid_shape=grid_shape, refine_stride=refine_stride,
+        continuation=continuation,
     )
 
 
@@ -281,13 +292,26 @@ def gait_batch(st: gait.GaitStructure, base: dict, rows: list[dict]) -> gait.Gai
 
 
 def plan_gaits(model: planner.PlannerModel, p: gait.GaitParams, st: gait.GaitStructure, method: str,
-               settings: planner.PlannerSettings, max_iter: int, per_interval: int, batched: bool = False):
+               settings: planner.PlannerSettings, max_iter: int, per_interval: int, batched: bool = False,
+               start: planner.PlanStart | None = None):
     """Algorithm 1 for one gait (a chunk with ``batched``), the limits held at the
-    ``per_interval`` dense samples (:func:`jaxcam.validate.plan_within_limits`):
-    (plan, dense motion)."""
+    ``per_interval`` dense samples (:func:`jaxcam.validate.plan_within_limits`),
+    from ``start`` (default cold): (plan, dense motion)."""
     return validate.plan_within_limits(model, p, st, method, settings, max_iter,
                                        lambda p, cp: validate.interval_times(cp.plan.t, per_interval),
-                                       batched=batched)
+                                       batched=batched, start=start)
+
+
+def continued_starts(model: planner.PlannerModel, pb: gait.GaitParams, st: gait.GaitStructure,
+                     neighbour: planner.PlanStart, has: jax.Array) -> planner.PlanStart:
+    """Item 4 of the refinement: each gait of a chunk starts Algorithm 1 from its
+    neighbour's converged state (``neighbour``, :meth:`PlanStart.relative`
+    form, batched) where ``has``, else cold (iteration 0)."""
+    def one(p, nb, h):
+        cold = planner.PlanStart.cold(model, p, st)
+        return jax.tree_util.tree_map(lambda w, c: jnp.where(h, w, c), nb.at(p, st), cold)
+
+    return jax.vmap(one)(pb, neighbour, has)
 
 
 def verdict(model: planner.PlannerModel, p: gait.GaitParams, st: gait.GaitStructure, method: str,
@@ -341,9 +365,12 @@ _COMPILED: dict = {}
 
 def chunk_fn(robot_name: str, gait_file: str, method: str, cfg: SweepConfig):
     """The jitted, vmapped evaluator of one chunk for ``method``:
-    ``fn(params_batch, settings, cop_margin)``. Limits, tolerances and the
-    margin are traced arguments, so one compile serves every sweep with the
-    same robot, gait structure, method and static sizes in this process."""
+    ``fn(params_batch, settings, cop_margin, neighbour, has_neighbour) ->
+    (verdicts, final states)``; the states (:meth:`PlanStart.relative` form)
+    are the next level's starts (:func:`continued_starts`; the baseline has
+    no loop and ignores them). Limits, tolerances and the margin are traced
+    arguments, so one compile serves every sweep with the same robot, gait
+    structure, method and static sizes in this process."""
     from jaxcam.robot import resolve_config_path
 
     key = (robot_name, resolve_config_path(robot_name).read_text(), str(Path(gait_file).resolve()),
@@ -356,9 +383,12 @@ def chunk_fn(robot_name: str, gait_file: str, method: str, cfg: SweepConfig):
         model = planner.planner_model(robot, structured=False)  # chunks of ~16: latency-bound (README)
         half = sole_half_sizes(robot)
 
-        def chunk(pb, settings, margin):
-            cp, m = plan_gaits(model, pb, st, method, settings, cfg.max_iter, cfg.per_interval, batched=True)
-            return jax.vmap(lambda p, cp, m: verdict(model, p, st, method, settings, cp, m, half, margin))(pb, cp, m)
+        def chunk(pb, settings, margin, neighbour, has):
+            start = continued_starts(model, pb, st, neighbour, has) if method != "baseline" else None
+            cp, m = plan_gaits(model, pb, st, method, settings, cfg.max_iter, cfg.per_interval, batched=True,
+                               start=start)
+            out = jax.vmap(lambda p, cp, m: verdict(model, p, st, method, settings, cp, m, half, margin))(pb, cp, m)
+            return out, jax.vmap(lambda p, cp: planner.PlanStart.of(cp).relative(p, st))(pb, cp)
 
         _COMPILED[key] = jax.jit(chunk)
     return key, _COMPILED[key]
@@ -385,7 +415,8 @@ def _executable(key, fn, args):
 RESULT_COLUMNS = ["reason", "feasible", "cop_margin_min", "qdot_ratio_max", "qddot_ratio_max", "torque_ratio_max",
                   "friction_ratio_max", "cop_err_mean_x",
                   "cop_err_mean_y", "cop_err_max_x", "cop_err_max_y", "ik_residual_max", "iterations", "converged",
-                  "qp_status_max", "limit_scale_min"]
+                  "qp_status_max", "limit_scale_min",
+                  "start_gait"]  # the gait whose converged state Algorithm 1 started from (-1: cold, iteration 0)
 TIMING_COLUMNS = ["seconds_per_gait"]
 
 
@@ -444,11 +475,77 @@ def part_path(parts: str | os.PathLike, c: int, method: str, level: int | None =
     return Path(parts) / (f"part_{c:05d}_{method}.csv" if level is None else f"part_r{level:02d}_{c:05d}_{method}.csv")
 
 
+def _start_template(st: gait.GaitStructure, pb: gait.GaitParams) -> planner.PlanStart:
+    """Zeros shaped as a chunk's batch of :class:`PlanStart` (no neighbour)."""
+    shapes = jax.eval_shape(jax.vmap(lambda p: planner.PlanStart.cold(None, p, st)), pb)
+    return jax.tree_util.tree_map(lambda a: np.zeros(a.shape, a.dtype), shapes)
+
+
 def _method_executable(cfg: SweepConfig, inputs, method: str):
     """(executable of ``method`` for the sweep's chunk shape, compile seconds spent now)."""
     st, base, settings, margin = inputs
     pb0 = gait_batch(st, base, [cfg.rows[0]] * cfg.chunk)
-    return _executable(*chunk_fn(cfg.robot, cfg.gait, method, cfg), (pb0, settings, margin))
+    args = (pb0, settings, margin, _start_template(st, pb0), np.zeros(cfg.chunk, bool))
+    return _executable(*chunk_fn(cfg.robot, cfg.gait, method, cfg), args)
+
+
+STATE_FIELDS = ("delta_e_xy", "W", "qp_x", "qp_z", "qp_y")
+"""What a state file (``part_*.npz`` beside each refined part) keeps of each gait's
+final :class:`PlanStart` (relative form): the offsets, the swing and the QP iterates."""
+REUSABLE = {"feasible", "joint_velocity_limit", "joint_acceleration_limit", "joint_torque_limit", "contact_force",
+            "cop_outside_sole"}
+"""Reasons whose plans are converged fixed points (a start for a neighbour): the
+plan is there, it is only the robot that cannot execute it."""
+
+
+def state_path(part: str | os.PathLike) -> Path:
+    return Path(part).with_suffix(".npz")
+
+
+def _save_states(path: Path, idx: list[int], states: planner.PlanStart, usable: np.ndarray) -> None:
+    n = len(idx)
+    arrays = dict(zip(STATE_FIELDS, (states.delta_e_xy, states.W, states.qp.x, states.qp.z, states.qp.y)))
+    tmp = path.with_name(path.name + ".tmp.npz")
+    np.savez_compressed(tmp, gait_index=np.asarray(idx), usable=usable[:n],
+                        **{k: np.asarray(v)[:n] for k, v in arrays.items()})
+    os.replace(tmp, path)
+
+
+def neighbour_starts(cfg: SweepConfig, part: Path, method: str, idx: list[int], template: planner.PlanStart):
+    """Continuation (refined sweeps): for each gait of ``idx`` the converged state of
+    its nearest gait (Euclidean in grid points) that a coarser level of ``method``
+    planned with a :data:`REUSABLE` verdict. Returns (states like ``template``,
+    has (len(template),) bool, the neighbours' gait indices or -1). Only coarser
+    levels are read: they are complete before this level starts, so a resumed
+    sweep chooses the same neighbours."""
+    n = template.delta_e_xy.shape[0]
+    none = (template, np.zeros(n, bool), np.full(n, -1))
+    m = PART_RE.fullmatch(part.name)
+    if not cfg.continuation or method == "baseline" or m is None or m.group(1) is None or int(m.group(1)) == 0:
+        return none
+    level = int(m.group(1))
+    gaits, points, rows = [], [], []
+    for f in sorted(part.parent.glob(f"part_r*_{method}.npz")):
+        mf = PART_RE.fullmatch(f.with_suffix(".csv").name)
+        if mf is None or int(mf.group(1)) >= level:
+            continue
+        with np.load(f) as z:
+            keep = z["usable"]
+            gaits += list(z["gait_index"][keep])
+            rows.append({k: z[k][keep] for k in STATE_FIELDS})
+    if not gaits:
+        return none
+    stack = {k: np.concatenate([r[k] for r in rows]) for k in STATE_FIELDS}
+    points = np.asarray([cfg.grid_point(int(g)) for g in gaits], float)
+    want = np.asarray([cfg.grid_point(i) for i in idx], float)
+    pick = np.argmin(((want[:, None, :] - points[None]) ** 2).sum(-1), axis=1)
+    pad = lambda a: np.concatenate([a, np.repeat(a[-1:], n - len(idx), 0)])  # noqa: E731
+    take = {k: pad(v[pick]) for k, v in stack.items()}
+    qp = template.qp._replace(x=take["qp_x"], z=take["qp_z"], y=take["qp_y"])
+    states = template._replace(delta_e_xy=take["delta_e_xy"], W=take["W"], qp=qp)
+    has = np.zeros(n, bool)
+    has[:len(idx)] = True
+    return states, has, np.asarray([int(gaits[k]) for k in pick] + [-1] * (n - len(idx)))
 
 
 def _gait_columns(cfg: SweepConfig, base: dict, i: int) -> dict:
@@ -474,19 +571,24 @@ def compute_part(cfg: SweepConfig, idx: list[int], method: str, path: str | os.P
     rows_c = [cfg.rows[i] for i in idx]
     padded = rows_c + [rows_c[-1]] * (cfg.chunk - len(rows_c))  # fixed shape: one compile
     pb = gait_batch(st, base, padded)
+    path = Path(path)
+    neighbour, has, start_gait = neighbour_starts(cfg, path, method, idx, _start_template(st, pb))
     t0 = time.perf_counter()
-    res = jax.device_get(jax.block_until_ready(exe(pb, settings, margin)))
+    res, states = jax.device_get(jax.block_until_ready(exe(pb, settings, margin, neighbour, has)))
     dt = time.perf_counter() - t0
     out_rows = []
     for j, i in enumerate(idx):
         r = _gait_columns(cfg, base, i) | {"method": method, "evaluation": "evaluated",
-                                           "seconds_per_gait": dt / len(idx)}
+                                           "seconds_per_gait": dt / len(idx), "start_gait": int(start_gait[j])}
         for k, v in res.items():
             r[k] = v[j].item()
         r["reason"] = REASONS[int(res["reason"][j])]
         r["feasible"] = int(res["reason"][j]) == 0
         out_rows.append(r)
-    _write_atomic(Path(path), _rows_text(table_columns(cfg), out_rows))
+    if cfg.refine_stride is not None:  # the next level's starts, written before the part marks the task done
+        usable = np.asarray([REASONS[int(c)] in REUSABLE for c in res["reason"]]) & np.asarray(res["converged"])
+        _save_states(state_path(path), idx, states, usable)
+    _write_atomic(path, _rows_text(table_columns(cfg), out_rows))
     return method, len(idx), dt, compile_s
 
 
@@ -510,27 +612,62 @@ def _labels_of(cfg: SweepConfig, rows: list[dict]) -> dict[str, dict[tuple[int, 
     return labels
 
 
+def read_parts(parts: str | os.PathLike, pattern: str = "part_*.csv") -> list[dict]:
+    """The rows of the part files (as text), each with ``_level``: its refinement
+    level (None for a brute-force part)."""
+    rows = []
+    for p in sorted(Path(parts).glob(pattern)):
+        m = PART_RE.fullmatch(p.name)
+        if m:
+            with open(p, newline="") as f:
+                rows += [r | {"_level": None if m.group(1) is None else int(m.group(1))} for r in csv.DictReader(f)]
+    return rows
+
+
 def refine_labels(cfg: SweepConfig, parts: str | os.PathLike) -> dict[str, dict[tuple[int, int], str]]:
     """Per method, the reason of every gait a refinement level planned (from its part files)."""
-    rows = []
-    for p in Path(parts).glob("part_r*.csv"):
-        if PART_RE.fullmatch(p.name):
-            with open(p, newline="") as f:
-                rows += list(csv.DictReader(f))
-    return _labels_of(cfg, rows)
+    return _labels_of(cfg, read_parts(parts, "part_r*.csv"))
 
 
-def _refine_tasks(cfg: SweepConfig, parts: Path, labels: dict | None = None) -> dict[str, list]:
+def _cost(row: dict) -> tuple:
+    """What a planned gait cost, as a sort key: an IK-unreachable gait runs its
+    solves to their caps, a QP that hit max_iter ran its ADMM to the cap, then
+    the Algorithm 1 iterations (all rounds)."""
+    its = row.get("iterations", "0")
+    return (row["reason"] == "ik_unreachable", int(row.get("qp_status_max", "0") or 0) == Status.MAX_ITER,
+            int(its) if its not in ("", "nan") else 0)
+
+
+def by_difficulty(cfg: SweepConfig, method: str, points: list, level: int, rows: list[dict]) -> list:
+    """A level's points ordered by the cost of their nearest gait planned at a
+    coarser level (:func:`_cost`; ties by grid order), so that each chunk holds
+    gaits of like difficulty: a vmapped chunk runs its loops until its slowest
+    member is done, and hard gaits grouped together hold one chunk, not all.
+    Only coarser levels are read (complete before this one): a resumed sweep
+    orders the same way."""
+    known = [r for r in rows if r["method"] == method and r["_level"] is not None and r["_level"] < level]
+    if not known:
+        return list(points)
+    at = np.asarray([cfg.grid_point(int(r["gait_index"])) for r in known], float)
+    want = np.asarray(points, float)
+    near = np.argmin(((want[:, None, :] - at[None]) ** 2).sum(-1), axis=1)
+    order = sorted(range(len(points)), key=lambda k: (_cost(known[near[k]]), k))
+    return [points[k] for k in order]
+
+
+def _refine_tasks(cfg: SweepConfig, parts: Path, rows: list[dict] | None = None) -> dict[str, list]:
     """Per method, the missing tasks of its next refinement level (empty: the method's
-    refinement is done); ``labels``: :func:`refine_labels`, when the caller has them."""
-    labels = refine_labels(cfg, parts) if labels is None else labels
+    refinement is done), its points :func:`by_difficulty`; ``rows``: :func:`read_parts`
+    of the refinement's parts, when the caller has them."""
+    rows = read_parts(parts, "part_r*.csv") if rows is None else rows
+    labels = _labels_of(cfg, rows)
     by_method = {}
     for m in cfg.methods:
         nxt = refine.schedule(cfg.refine_shape(), cfg.refine_stride, labels[m])
         if nxt is None:
             continue
         level, points = nxt
-        gaits = [cfg.gait_at(p) for p in points]
+        gaits = [cfg.gait_at(p) for p in by_difficulty(cfg, m, points, level, rows)]
         chunks = [gaits[k:k + cfg.chunk] for k in range(0, len(gaits), cfg.chunk)]
         by_method[m] = [(idx, m, str(part_path(parts, c, m, level))) for c, idx in enumerate(chunks)
                         if not part_path(parts, c, m, level).is_file()]
@@ -565,7 +702,7 @@ def run_sweep(cfg: SweepConfig, out: str | os.PathLike, resume: bool = False, pr
             raise SweepConfigError(f"--resume: {out} holds a different sweep (config digest {old.get('digest')}, "
                                    f"this one {digest}); use another --out or drop --resume")
     elif parts.is_dir():
-        for f in parts.glob("part_*.csv"):
+        for f in [*parts.glob("part_*.csv"), *parts.glob("part_*.npz")]:
             f.unlink()
         for stale in ("mjx_table.csv", "mjx_summary.json", "mjx_agreement.json"):  # rollouts of the old sweep
             (out / stale).unlink(missing_ok=True)
@@ -672,7 +809,7 @@ def read_table(path: str | os.PathLike) -> list[dict]:
                 r[k] = v == "true"
             else:
                 try:
-                    r[k] = int(v) if k in ("gait_index", "iterations", "qp_status_max") and v != "nan" else float(v)
+                    r[k] = int(v) if k in ("gait_index", "iterations", "qp_status_max", "start_gait") and v != "nan" else float(v)
                 except ValueError:
                     pass
     return rows
@@ -681,15 +818,10 @@ def read_table(path: str | os.PathLike) -> list[dict]:
 def collect(out: Path, cfg: SweepConfig, timing: dict | None = None) -> dict:
     """Join the finished parts into table.csv and write summary.json."""
     out = Path(out)
-    parts = [p for p in (out / "parts").glob("part_*.csv") if PART_RE.fullmatch(p.name)]
-    rows = []
-    for p in parts:
-        with open(p, newline="") as f:
-            rows += list(csv.DictReader(f))
+    rows = read_parts(out / "parts")
     if cfg.refine_stride is not None:  # the parts just read are the refinement's, all of them
-        labels = _labels_of(cfg, rows)
-        if not _refine_tasks(cfg, out / "parts", labels):
-            rows += inferred_rows(cfg, labels)
+        if not _refine_tasks(cfg, out / "parts", rows):
+            rows += inferred_rows(cfg, _labels_of(cfg, rows))
     order = {m: i for i, m in enumerate(cfg.methods)}
     rows.sort(key=lambda r: (int(r["gait_index"]), order.get(r["method"], len(order))))
     _write_atomic(out / "table.csv", _rows_text(table_columns(cfg), rows))

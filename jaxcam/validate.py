@@ -202,7 +202,8 @@ def limit_overshoot(model: PlannerModel, p: gait.GaitParams, st: gait.GaitStruct
 
 def plan_within_limits(model: PlannerModel, p: gait.GaitParams, st: gait.GaitStructure, method: str,
                        s: planner.PlannerSettings, max_iter: int, times_of, midpoints: bool = True,
-                       batched: bool = False, rounds: int = 2) -> tuple[CAMPlan, DenseMotion]:
+                       batched: bool = False, rounds: int = 2,
+                       start: planner.PlanStart | None = None) -> tuple[CAMPlan, DenseMotion]:
     """Algorithm 1 and its dense motion at ``times_of(p, cp)``, with the joint limits
     held at every dense sample, not only at the swing QP's.
 
@@ -213,7 +214,9 @@ def plan_within_limits(model: PlannerModel, p: gait.GaitParams, st: gait.GaitStr
     converged plan (``rounds`` times at most; ``iterations`` counts them all).
     One ``while_loop`` holds the plan (traced once); ``batched``: ``p`` has a
     leading batch axis (the sweep's chunks), and a further round runs only
-    when some member needs it."""
+    when some member needs it. ``start``: where the first round starts
+    (:class:`jaxcam.planner.PlanStart`, batched with ``p``; default the cold
+    start), the later rounds from the last round's plan."""
     vm = jax.vmap if batched else (lambda f: f)
 
     def plan_dense(p, scale, start):
@@ -221,11 +224,11 @@ def plan_within_limits(model: PlannerModel, p: gait.GaitParams, st: gait.GaitStr
                               limit_scale=scale, start=start)
         return cp, dense_motion(model, p, st, cp, times_of(p, cp))
 
-    cold = vm(lambda p: planner.PlanStart.cold(model, p, st, midpoints=midpoints))(p)
+    start = vm(lambda p: planner.PlanStart.cold(model, p, st, midpoints=midpoints))(p) if start is None else start
     n_leg = model.leg_dofs.shape[0] // 2
-    ones = jnp.ones(cold.delta_e_xy.shape[:-2] + (st.n_steps, 2, n_leg), cold.W.dtype)
+    ones = jnp.ones(start.delta_e_xy.shape[:-2] + (st.n_steps, 2, n_leg), start.W.dtype)
     if method not in ("swing", "cam"):  # no swing QP: nothing to hold
-        return vm(plan_dense)(p, ones, cold)
+        return vm(plan_dense)(p, ones, start)
 
     def pick(take, a, b):
         return jax.tree_util.tree_map(lambda x, y: jnp.where(take.reshape(take.shape + (1,) * (x.ndim - take.ndim)),
@@ -243,9 +246,9 @@ def plan_within_limits(model: PlannerModel, p: gait.GaitParams, st: gait.GaitStr
         scale = jnp.where(bad, scale * LIMIT_SAFETY / jnp.where(bad, over, 1.0), scale)
         return r + 1, planner.PlanStart.of(cp), scale, cp, m, need, its
 
-    shapes = jax.eval_shape(vm(plan_dense), p, ones, cold)
+    shapes = jax.eval_shape(vm(plan_dense), p, ones, start)
     cp0, m0 = jax.tree_util.tree_map(lambda a: jnp.zeros(a.shape, a.dtype), shapes)
     need0 = jnp.ones(ones.shape[:-3], bool)
-    c0 = (0, cold, ones, cp0, m0, need0, jnp.zeros(ones.shape[:-3], jnp.int32))
+    c0 = (0, start, ones, cp0, m0, need0, jnp.zeros(ones.shape[:-3], jnp.int32))
     _, _, _, cp, m, _, its = jax.lax.while_loop(lambda c: jnp.any(c[5]), body, c0)
     return cp._replace(iterations=its), m

@@ -63,6 +63,34 @@ def test_loose_tolerance_is_measured_not_assumed():
     assert errs[2] < 1e-4
 
 
+_run_polished = jax.jit(lambda qp, s: ADMM(polish=True).run(qp, s))
+
+
+@pytest.mark.parametrize("kind", ["well", "bad"])
+def test_polishing_reaches_the_exact_solution_from_a_loose_tolerance(kind):
+    """At eps 1e-3 ADMM's iterate is millimetres off Clarabel's solution; polished
+    (the active set it sits on solved exactly, wrong-sign rows dropped), it is
+    Clarabel's to 1e-6 and a KKT point to 1e-8, with the same status and count.
+    A problem stopped at max_iter is left as ADMM had it."""
+    loose = ADMMSettings(eps_abs=1e-3, eps_rel=1e-3, max_iter=60000)
+    for seed in range(2):
+        qp, _, _ = _problem(kind, 600, 10 + seed)
+        x_ref, _, _ = clarabel_solve(*qp)
+        raw, pol = _run(_jnp(qp), loose), _run_polished(_jnp(qp), loose)
+        assert int(pol.status) == int(raw.status) == Status.SOLVED and int(pol.iterations) == int(raw.iterations)
+        assert np.max(np.abs(np.asarray(raw.x) - x_ref)) > 1e-4
+        assert np.max(np.abs(np.asarray(pol.x) - x_ref)) <= 1e-6
+        kkt = kkt_residuals(_jnp(qp), pol.x, pol.y)
+        scale = 1.0 + np.max(np.abs(qp.q))
+        assert float(kkt["stationarity"]) <= 1e-8 * scale
+        assert float(kkt["primal"]) <= 1e-8 * (1.0 + np.max(np.abs(qp.A @ x_ref)))
+        assert float(kkt["complementarity"]) <= 1e-8 * scale * (1.0 + np.max(np.abs(qp.A @ x_ref)))
+    qp, _, _ = _problem("bad", 300, 1)
+    capped = ADMMSettings(eps_abs=1e-12, eps_rel=1e-12, max_iter=50)
+    a, b = _run(_jnp(qp), capped), _run_polished(_jnp(qp), capped)
+    assert int(b.status) == Status.MAX_ITER and np.array_equal(np.asarray(a.x), np.asarray(b.x))
+
+
 def test_infeasibility_certificates():
     rng = np.random.default_rng(7)
     s = ADMMSettings(max_iter=60000)
@@ -157,3 +185,5 @@ def test_bad_options_are_refused():
         ADMM(diff="adjoint")
     with pytest.raises(ValueError, match="check_every"):
         ADMM(check_every=0)
+    with pytest.raises(ValueError, match="polish_passes"):
+        ADMM(polish=True, polish_passes=-1)

@@ -270,23 +270,73 @@ def test_plan_with_waypoint_only_limits_traces_with_the_paper_sizes(talos):
     assert planner._cold_start(ST, 5).y.shape == (ST.n_steps, (2 * ST.n_ss - 1) * 18)
 
 
-def test_cam_aware_plan_meets_the_acceleration_limit_and_the_cop(talos):
-    """0.3 m steps in 0.7 s: the Section III swing exceeds an acceleration limit
-    of 30 rad/s^2 (a robot YAML's per-joint number; Talos' own limits, derived
-    from its efforts, are far above) on a leg joint; Algorithm 1 with both
-    switches meets it (checked by IK at the waypoints) and puts the
-    multi-body CoP on the desired one."""
+@pytest.fixture(scope="module")
+def accel_limited(talos):
+    """0.3 m steps in 0.7 s under an acceleration limit of 30 rad/s^2 (a robot
+    YAML's per-joint number; Talos' own limits, derived from its efforts, are
+    far above): the model, the gait and Algorithm 1 with both switches, its
+    start a traced argument (one compile for cold and continued starts)."""
     model = planner.planner_model(talos)
     model = model._replace(qdd_max=jnp.full_like(model.qdd_max, 30.0))
     p = gait.make_params(ST, step_length=0.3, t_ss=0.7, t_ds=0.2, t_settle=0.6, com_height=0.82)
-    run = jax.jit(lambda p, method: planner.plan_cam(model, p, ST, method=method, max_iter=5), static_argnums=1)
+    run = jax.jit(lambda p, start: planner.plan_cam(model, p, ST, method="cam", max_iter=10, start=start))
+    cold = lambda p: planner.PlanStart.cold(model, p, ST)  # noqa: E731
+    return model, p, run, cold, run(p, cold(p))
+
+
+def test_cam_aware_plan_meets_the_acceleration_limit_and_the_cop(accel_limited):
+    """The Section III swing exceeds the limit on a leg joint; Algorithm 1 with
+    both switches meets it (checked by IK at the waypoints) and puts the
+    multi-body CoP on the desired one."""
+    model, p, _, _, cam = accel_limited
+    base = jax.jit(lambda p: planner.plan_cam(model, p, ST, method="baseline"))(p)
     ratio = lambda r: np.max(np.abs(np.asarray(r.dyn.qdd[:, model.leg_dofs])) / np.asarray(model.qdd_max))  # noqa: E731
-    base, cam = run(p, "baseline"), run(p, "cam")
     assert ratio(base) > 1.2
     assert ratio(cam) <= 1.0
     assert np.all(np.asarray(cam.qp_status) == 1)
     cop = planner.multibody_cop(cam.plan, cam.dyn.cam_rate, model.mass)
     assert np.max(np.abs(np.asarray(cop[:, :2] - cam.plan.P[:, :2])).mean(0)) < 1e-5
-    assert np.asarray(cam.delta)[-1] < 1e-4
+    assert bool(cam.converged) and np.asarray(cam.delta)[int(cam.iterations) - 1] <= planner.PlannerSettings().tol
     with pytest.raises(ValueError, match="method"):
         planner.plan_cam(model, p, ST, method="fancy")
+
+
+def test_relative_state_carries_to_a_gait_and_back(accel_limited):
+    """PlanStart.relative and .at are inverse; the relative swing of a plan
+    started cold is zero at iteration 0 (the Section III swing itself)."""
+    model, p, _, cold, cam = accel_limited
+    s = planner.PlanStart.of(cam)
+    back = s.relative(p, ST).at(p, ST)
+    for a, b in zip(jax.tree_util.tree_leaves(back), jax.tree_util.tree_leaves(s)):
+        np.testing.assert_allclose(a, b, atol=1e-15)
+    rel = cold(p).relative(p, ST)
+    assert np.all(np.asarray(rel.W) == 0.0) and np.all(np.asarray(rel.qp.x)[:, :] == -np.asarray(
+        planner._interior(planner.default_swing_waypoints(p, ST))))
+
+
+@pytest.mark.xfail(strict=True, reason="Algorithm 1's fixed point depends on its start: the swing QPs are flat along "
+                   "some directions of W, ADMM stops centimetres from their optimum, where its warm start puts it "
+                   "(offsets 2.7e-4 m, swing 54 mm from the cold plan); polished QPs remove that but 2-cycle on the "
+                   "sweep gait (swing_qp.SWING_SOLVER, issue 19)")
+def test_continued_fixed_point_is_the_cold_one_to_the_tolerance(accel_limited):
+    """Continuation: a gait 1 cm and 10 ms away, started from this gait's
+    converged state (offsets, swing relative to its own default, QP iterates),
+    reaches the plan of its cold start to the fixed point's accuracy, in fewer
+    iterations. The accuracy bound from the contraction L measured on the cold
+    run's changes: each iterate stopped at |x_k+1 - x_k| <= tol lies within
+    tol L / (1 - L) of the fixed point, so the two within twice that. It does
+    not hold yet (strict xfail: it fails on the offsets' bound); once it
+    does, continuation can be the refined sweeps' default."""
+    model, p, run, cold, cam = accel_limited
+    q = gait.make_params(ST, step_length=0.31, t_ss=0.71, t_ds=0.2, t_settle=0.6, com_height=0.82)
+    c = run(q, cold(q))
+    w = run(q, planner.PlanStart.of(cam).relative(p, ST).at(q, ST))
+    assert bool(c.converged) and bool(w.converged)
+    d = np.asarray(c.delta)[: int(c.iterations)]
+    L = np.max(d[1:] / d[:-1])
+    assert 0.0 < L < 1.0
+    tol = planner.PlannerSettings().tol
+    bound = 2 * tol * L / (1 - L)
+    assert np.max(np.abs(np.asarray(w.delta_e_xy - c.delta_e_xy))) <= bound
+    assert int(w.iterations) < int(c.iterations)
+    assert np.max(np.abs(np.asarray(w.W - c.W))) < 1e-3  # the swing too, to a millimetre

@@ -152,6 +152,8 @@ def test_cli_sweep_prints_the_summary(straight, capsys):
     ({"refine": {"levels": 3}}, "refine: .* must be a mapping with stride"),
     ({"points": None, "grid": {"step_length": [0.1, 0.2], "step_duration": [0.8, 0.9]}, "refine": {"stride": 3}},
      "refine.stride: 3 must be a power of two"),
+    ({"points": None, "grid": {"step_length": [0.1, 0.2], "step_duration": [0.8, 0.9]},
+      "refine": {"stride": 2, "continuation": "yes"}}, "refine.continuation: 'yes' must be true or false"),
     ({"points": None, "grid": {"step_length": [0.1, 0.2], "step_duration": 0.9}, "refine": {"stride": 2}},
      "refine: needs a grid with exactly two axes of more than one value .*grid has 1"),
 ])
@@ -214,3 +216,60 @@ def test_grid_expansion_and_derived_timings(tmp_path):
     np.testing.assert_allclose([r["step_length"] for r in cfg.rows], [0.1, 0.1, 0.2, 0.2, 0.3, 0.3])
     np.testing.assert_allclose([r["t_ds"] / (r["t_ss"] + r["t_ds"]) for r in cfg.rows], 0.25)
     np.testing.assert_allclose([r["t_ss"] + r["t_ds"] for r in cfg.rows], [0.8, 1.0] * 3)
+
+
+def test_refined_levels_start_from_a_coarser_neighbour(straight):
+    """Continuation in a refined sweep (refine.continuation true): a gait of level 1
+    starts Algorithm 1 from the converged state of the nearest gait that level 0
+    planned (its state file beside its part), reaching the cold start's verdict in
+    fewer iterations; by default it starts cold. Its margins are not the cold
+    plan's to the tolerance (the CoP margin moved 0.7 mm here: the fixed point
+    depends on its start, the strict xfail of tests/test_planner.py), which is why
+    continuation is opt-in. Parts are computed one by one (compute_part, the
+    workers' entry point) with the executable the `straight` fixture compiled."""
+    from jaxcam.sweep import compute_part, state_path
+
+    tmp, _, _, _ = straight
+    grid = {"step_length": {"start": 0.15, "stop": 0.25, "num": 3}, "step_duration": [0.8, 0.9], "ds_share": 0.22}
+    on = load_sweep(_write(tmp, "cont_on", methods=["cam"], points=None, grid=grid,
+                           refine={"stride": 2, "continuation": True}))
+    off = load_sweep(_write(tmp, "cont_off", methods=["cam"], points=None, grid=grid, refine={"stride": 2}))
+    assert on.continuation and not off.continuation
+    a, b = on.gait_at((0, 0)), on.gait_at((1, 0))
+    rows = {}
+    for name, cfg in (("on", on), ("off", off)):
+        parts = tmp / f"cont_{name}_parts"
+        parts.mkdir()
+        compute_part(cfg, [a], "cam", parts / "part_r00_00000_cam.csv")
+        assert state_path(parts / "part_r00_00000_cam.csv").is_file()
+        compute_part(cfg, [b], "cam", parts / "part_r01_00000_cam.csv")
+        rows[name] = read_table(parts / "part_r01_00000_cam.csv")[0]
+    warm, cold = rows["on"], rows["off"]
+    assert warm["start_gait"] == a and cold["start_gait"] == -1
+    assert warm["converged"] and cold["converged"] and warm["reason"] == cold["reason"]
+    assert warm["iterations"] < cold["iterations"]
+
+
+def test_level_points_are_chunked_by_the_cost_of_their_coarser_neighbours(tmp_path):
+    """by_difficulty: a level's points sorted by what their nearest coarser-level gait
+    cost (IK-unreachable last, then a QP at max_iter, then Algorithm 1 iterations;
+    ties in grid order); rows of this level or finer are not read (resume-stable)."""
+    from jaxcam.sweep import by_difficulty
+
+    # 5 x 5: the test's points read the same whichever axis the config puts first
+    grid = {"step_length": {"start": 0.1, "stop": 0.5, "num": 5}, "step_duration": {"start": 0.6, "stop": 1.0, "num": 5},
+            "ds_share": 0.22}
+    cfg = load_sweep(_write(tmp_path, "order", methods=["cam"], points=None, grid=grid, refine={"stride": 2}))
+
+    def row(point, reason, its, qp=1, level=0, method="cam"):
+        return {"gait_index": str(cfg.gait_at(point)), "method": method, "reason": reason, "iterations": str(its),
+                "qp_status_max": str(qp), "_level": level}
+
+    rows = [row((0, 0), "feasible", 3), row((4, 0), "ik_unreachable", 1), row((2, 2), "feasible", 9, qp=2),
+            row((0, 2), "feasible", 5),
+            row((1, 0), "ik_unreachable", 1, level=1),  # this level's own: not read
+            row((2, 1), "ik_unreachable", 1, method="baseline")]  # another method's: not read
+    points = [(3, 0), (2, 1), (1, 0), (3, 2)]
+    # nearest coarser gaits: (4, 0) unreachable; (2, 2) at max_iter; (0, 0) 3 iterations; (2, 2)
+    assert by_difficulty(cfg, "cam", points, 1, rows) == [(1, 0), (2, 1), (3, 2), (3, 0)]
+    assert by_difficulty(cfg, "cam", points, 0, rows) == points  # nothing coarser: grid order

@@ -2,6 +2,7 @@
 
     python experiments/benchmarks/bench_sweep.py [--sample 128] [--refined] [--columns 0.6,0.9,1.2]
                                                  [--methods baseline,cam] [--workers 0] [--out results/bench_sweep] [--resume]
+                                                 [--no-continuation]
 
 * ``--sample N``: a random sample of the full grid's gaits (fixed seed), every
   gait planned (brute force) with the full config's settings and chunk size,
@@ -16,6 +17,10 @@
 
 ``--methods`` plans only these of the config's methods (each method's
 refinement is its own, so one method's frontier is measured alone).
+``--no-continuation`` starts every refined gait cold (``refine.continuation:
+false``): run it into another ``--out`` to measure what continuation saves
+(the report gives per method the Algorithm 1 iterations of the gaits planned,
+those started from a neighbour apart).
 
 Each part goes to its own folder under ``--out`` (``--resume`` goes on with an
 interrupted one) and bench_sweep.json collects the numbers, with the peak
@@ -42,9 +47,11 @@ from jaxcam.sweep import load_sweep, read_table, run_sweep
 ANCHOR = "issue 19: 0.72 gaits/s, brute force, both methods, one process (4 h for full.yaml)"
 
 
-def _sub_sweep(full, out: Path, name: str, rows=None, refine: bool = False) -> Path:
+def _sub_sweep(full, out: Path, name: str, rows=None, refine: bool = False, continuation: bool = True) -> Path:
     """A sweep YAML beside the results: the full config on ``rows`` (a points list), or the full grid."""
     raw = dict(full.raw) | {"methods": list(full.methods)}
+    if refine and "refine" in raw:
+        raw["refine"] = dict(raw["refine"]) | {"continuation": continuation}
     raw["gait"] = str(Path(full.gait).resolve())
     if rows is not None:
         raw.pop("grid", None)
@@ -65,6 +72,21 @@ def _peak_mb() -> dict:
     return {"peak_rss_mb_main": self_kb / 1024, "peak_rss_mb_worker": child_kb / 1024}
 
 
+def _iterations(table: Path, methods) -> dict:
+    """Per method: Algorithm 1 iterations (all rounds) of the planned gaits, in all and
+    for those started from a neighbour (continuation) and those started cold."""
+    rows = [r for r in read_table(table) if r["evaluation"] == "evaluated"]
+    out = {}
+    for m in methods:
+        mine = [r for r in rows if r["method"] == m]
+        warm = [r["iterations"] for r in mine if r.get("start_gait", -1) >= 0]
+        cold = [r["iterations"] for r in mine if r.get("start_gait", -1) < 0]
+        out[m] = {"total": int(sum(warm) + sum(cold)), "continued": len(warm), "continued_total": int(sum(warm)),
+                  "continued_mean": float(np.mean(warm)) if warm else None,
+                  "cold": len(cold), "cold_mean": float(np.mean(cold)) if cold else None}
+    return out
+
+
 def _run(path: Path, workers: int, resume: bool) -> dict:
     t0 = time.perf_counter()
     s = run_sweep(load_sweep(path), path.parent, resume=resume, progress=True, workers=workers)
@@ -82,6 +104,7 @@ def main():
     ap.add_argument("--workers", type=int, default=0, help="worker processes (0: one per core)")
     ap.add_argument("--out", default="results/bench_sweep")
     ap.add_argument("--resume", action="store_true")
+    ap.add_argument("--no-continuation", action="store_true", help="refined gaits start cold")
     args = ap.parse_args()
     full = load_sweep(args.config)
     if args.methods:
@@ -106,7 +129,8 @@ def main():
         }
 
     if args.refined:
-        s = _run(_sub_sweep(full, out, "refined", refine=True), args.workers, args.resume)
+        s = _run(_sub_sweep(full, out, "refined", refine=True, continuation=not args.no_continuation),
+                 args.workers, args.resume)
         report["refined"] = {
             "complete": s["complete"], "grid_size": s["grid_size"], "evaluated": s["evaluated"],
             "evaluated_per_method": s["evaluated_per_method"], "workers": s["workers"],
@@ -114,6 +138,8 @@ def main():
             "gaits_per_second_planned": s["gaits_per_second"],
             "grid_gaits_per_second": len(full.rows) / s["bench_wall_seconds"],
             "max_feasible_speed": s["max_feasible_speed"], "reason_counts": s["reason_counts"],
+            "continuation": not args.no_continuation,
+            "iterations": _iterations(out / "refined" / "table.csv", full.methods),
         }
 
     if args.columns:

@@ -311,11 +311,16 @@ class ADMM:
     adaptive_rho: OSQP's rho update at each check, with refactorisation.
     diff: "implicit" (KKT of the active set) or "unroll" (``unroll_iters``
       steps, differentiated by JAX).
+    polish: OSQP's solution polishing (:meth:`polished`): the solved QP's active
+      set solved exactly, mended by ``polish_passes`` active-set updates,
+      kept where it is a KKT point within the tolerances.
     """
 
     check_every: int = 25
     scaling_sweeps: int = 10
     adaptive_rho: bool = False
+    polish: bool = False
+    polish_passes: int = 4
     diff: str = "implicit"
     unroll_iters: int = 200
 
@@ -327,6 +332,9 @@ class ADMM:
                 raise ValueError(f"ADMM.{name} = {getattr(self, name)}: must be >= 1")
         if int(self.scaling_sweeps) < 0:
             raise ValueError(f"ADMM.scaling_sweeps = {self.scaling_sweeps}: must be >= 0")
+        if int(self.polish_passes) < 0:
+            raise ValueError(f"ADMM.polish_passes = {self.polish_passes}: must be >= 0")
+
 
     # -- jaxopt-style pieces -------------------------------------------------
     def scale(self, qp: QP, s: ADMMSettings) -> tuple[QP, Scaling]:
@@ -375,12 +383,62 @@ class ADMM:
             state = state._replace(rho=rho, K_inv=K_inv)
         return state
 
+    def polished(self, qp_s: QP, sc: Scaling, s: ADMMSettings, state: ADMMState) -> ADMMState:
+        """Solution polishing [OSQP Sec. 4.3]: ADMM's iterate meets the
+        tolerances but is accurate only to them (along the weak directions of
+        an ill-conditioned P, to far less). The rows its z sits on a bound of
+        start an active set; the equality-constrained QP on it is solved
+        exactly (the KKT system of :func:`_kkt_transpose_solve`, regularised,
+        with iterative refinement). A guess with rows that ADMM left weakly
+        on a bound gives some of them duals of the wrong sign: up to
+        ``polish_passes`` times those rows are dropped and the system solved
+        again. The first solution that is a KKT point within the tolerances
+        (primal feasible, the active bounds' dual signs, stationary) is kept;
+        if none is, ADMM's iterate stays."""
+        eq = qp_s.u - qp_s.l < 1e-10 * (1.0 + jnp.abs(qp_s.u))  # as _fold_row_rho (one-sided rows: inf < inf is false)
+        A = qp_s.A
+
+        def candidate(active):
+            """The exact solution on ``active``, whether it is a KKT point within the
+            tolerances, and the active set without its rows of the wrong dual sign."""
+            b = jnp.where(active > 0, qp_s.u, jnp.where(active < 0, qp_s.l, 0.0))
+            x, y = _kkt_transpose_solve(qp_s, active, -qp_s.q, b)
+            z = jnp.clip(A.mv(x), qp_s.l, qp_s.u)
+            prim, dual, prim_scale, dual_scale = _residuals(qp_s, sc, x, z, y)
+            tol_d = s.eps_abs + s.eps_rel * dual_scale
+            y_u = sc.E * y / sc.c  # unscaled duals: their signs against the tolerance
+            sign_ok = jnp.all(jnp.where(~eq & (active > 0), y_u >= -tol_d, True)
+                              & jnp.where(~eq & (active < 0), y_u <= tol_d, True))
+            ok = (sign_ok & (prim <= s.eps_abs + s.eps_rel * prim_scale) & (dual <= tol_d)
+                  & jnp.all(jnp.isfinite(x)) & jnp.all(jnp.isfinite(y)))
+            wrong = ~eq & (((active > 0) & (y < 0.0)) | ((active < 0) & (y > 0.0)))
+            return (x, z, y, prim, dual), ok, jnp.where(wrong, 0, active)
+
+        def step(_, c):
+            active, best, found = c
+            sol, ok, nxt = candidate(active)
+            take = ok & ~found
+            best = jax.tree_util.tree_map(lambda a, b: jnp.where(take, a, b), sol, best)
+            return nxt, best, found | ok
+
+        at_u, at_l = state.z >= qp_s.u, state.z <= qp_s.l
+        active = jnp.where(eq | at_u, 1, jnp.where(at_l, -1, 0)).astype(jnp.int32)
+        none = (state.x, state.z, state.y, state.prim_res, state.dual_res)
+        _, (x, z, y, prim, dual), found = jax.lax.fori_loop(0, self.polish_passes + 1, step,
+                                                            (active, none, jnp.asarray(False)))
+        keep = found & (state.status == Status.SOLVED)
+        pick = lambda new, old: jnp.where(keep, new, old)  # noqa: E731
+        return state._replace(x=pick(x, state.x), z=pick(z, state.z), y=pick(y, state.y),
+                              prim_res=pick(prim, state.prim_res), dual_res=pick(dual, state.dual_res))
+
     def _solve(self, qp: QP, s: ADMMSettings, init: QPSolution | None) -> QPSolution:
         qp_s, sc = self.scale(qp, s)
         state = self.init_state(qp_s, sc, s, init)
         state = jax.lax.while_loop(
             lambda st: st.status == Status.RUNNING, lambda st: self.update(qp_s, sc, s, st), state
         )
+        if self.polish:
+            state = self.polished(qp_s, sc, s, state)
         return _unscale(qp_s, state, sc)
 
     def _solve_unrolled(self, qp: QP, s: ADMMSettings, init: QPSolution | None) -> QPSolution:
