@@ -2,7 +2,7 @@
 
     python experiments/benchmarks/bench_sweep.py [--sample 128] [--refined] [--columns 0.6,0.9,1.2]
                                                  [--methods baseline,cam] [--workers 0] [--out results/bench_sweep] [--resume]
-                                                 [--no-continuation]
+                                                 [--no-continuation] [--compare OTHER_OUT]
 
 * ``--sample N``: a random sample of the full grid's gaits (fixed seed), every
   gait planned (brute force) with the full config's settings and chunk size,
@@ -17,10 +17,13 @@
 
 ``--methods`` plans only these of the config's methods (each method's
 refinement is its own, so one method's frontier is measured alone).
-``--no-continuation`` starts every refined gait cold (``refine.continuation:
-false``): run it into another ``--out`` to measure what continuation saves
+The refined run sets ``refine.continuation: true`` (a sweep's default is
+false); ``--no-continuation`` starts every refined gait cold: run it into
+another ``--out`` to measure what continuation saves
 (the report gives per method the Algorithm 1 iterations of the gaits planned,
-those started from a neighbour apart).
+those started from a neighbour apart); ``--compare OTHER_OUT`` then compares
+the two refined runs level by level on the gaits both planned (iterations,
+chunk seconds, reasons, margins where both converged), interrupted runs too.
 
 Each part goes to its own folder under ``--out`` (``--resume`` goes on with an
 interrupted one) and bench_sweep.json collects the numbers, with the peak
@@ -87,6 +90,40 @@ def _iterations(table: Path, methods) -> dict:
     return out
 
 
+def compare_refined(a: Path, b: Path) -> dict:
+    """Per method and refinement level, the gaits planned in both refined runs
+    ``a`` and ``b`` (their part files; either may be interrupted)."""
+    from jaxcam.sweep import read_parts
+
+    def load(out):
+        return {(r["method"], r["gait_index"]): r for r in read_parts(out / "refined" / "parts", "part_r*.csv")}
+
+    ra, rb = load(a), load(b)
+    report = {}
+    for key in sorted(set(ra) & set(rb), key=lambda k: (k[0], ra[k]["_level"], int(k[1]))):
+        x, y = ra[key], rb[key]
+        if x["_level"] != y["_level"]:
+            continue
+        e = report.setdefault(key[0], {}).setdefault(f"level_{x['_level']}", {
+            "gaits": 0, "iterations": [0, 0], "chunk_seconds": [0.0, 0.0], "reasons_differ": [],
+            "both_converged": 0, "max_abs_diff_cop_margin_min": 0.0, "max_abs_diff_qdot_ratio_max": 0.0})
+        e["gaits"] += 1
+        for k, r in enumerate((x, y)):
+            e["iterations"][k] += int(r["iterations"])
+            e["chunk_seconds"][k] += float(r["seconds_per_gait"])
+        if x["reason"] != y["reason"]:
+            e["reasons_differ"].append({"gait_index": int(key[1]), "step_length": float(x["step_length"]),
+                                        "step_duration": float(x["step_duration"]),
+                                        str(a): [x["reason"], int(x["iterations"])],
+                                        str(b): [y["reason"], int(y["iterations"])]})
+        if x["converged"] == y["converged"] == "true":
+            e["both_converged"] += 1
+            for c in ("cop_margin_min", "qdot_ratio_max"):
+                d = abs(float(x[c]) - float(y[c]))
+                e[f"max_abs_diff_{c}"] = max(e[f"max_abs_diff_{c}"], d)
+    return report
+
+
 def _run(path: Path, workers: int, resume: bool) -> dict:
     t0 = time.perf_counter()
     s = run_sweep(load_sweep(path), path.parent, resume=resume, progress=True, workers=workers)
@@ -105,6 +142,7 @@ def main():
     ap.add_argument("--out", default="results/bench_sweep")
     ap.add_argument("--resume", action="store_true")
     ap.add_argument("--no-continuation", action="store_true", help="refined gaits start cold")
+    ap.add_argument("--compare", default="", help="another --out of a refined run: compare the two, level by level")
     args = ap.parse_args()
     full = load_sweep(args.config)
     if args.methods:
@@ -169,6 +207,9 @@ def main():
                 row["frontier_identical"] = row["brute_longest_feasible_step"] == row["refined_longest_feasible_step"]
             comp["per_method"][m] = row
         report["columns"] = comp
+
+    if args.compare:
+        report["compare"] = {"a": str(out), "b": args.compare, "per_method": compare_refined(out, Path(args.compare))}
 
     report |= _peak_mb()
     print(json.dumps(report, indent=2, default=str))
