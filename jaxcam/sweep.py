@@ -524,7 +524,7 @@ def neighbour_starts(cfg: SweepConfig, part: Path, method: str, idx: list[int], 
     if not cfg.continuation or method == "baseline" or m is None or m.group(1) is None or int(m.group(1)) == 0:
         return none
     level = int(m.group(1))
-    gaits, points, rows = [], [], []
+    gaits, rows = [], []
     for f in sorted(part.parent.glob(f"part_r*_{method}.npz")):
         mf = PART_RE.fullmatch(f.with_suffix(".csv").name)
         if mf is None or int(mf.group(1)) >= level:
