@@ -511,6 +511,14 @@ def _save_states(path: Path, idx: list[int], states: planner.PlanStart, usable: 
     os.replace(tmp, path)
 
 
+def _nearest(cfg: SweepConfig, points, gaits) -> np.ndarray:
+    """For each grid point of ``points``, the index into ``gaits`` of the nearest
+    one (Euclidean in grid points; ties: the first)."""
+    at = np.asarray([cfg.grid_point(int(g)) for g in gaits], float)
+    want = np.asarray(points, float)
+    return np.argmin(((want[:, None, :] - at[None]) ** 2).sum(-1), axis=1)
+
+
 def neighbour_starts(cfg: SweepConfig, part: Path, method: str, idx: list[int], template: planner.PlanStart):
     """Continuation (refined sweeps): for each gait of ``idx`` the converged state of
     its nearest gait (Euclidean in grid points) that a coarser level of ``method``
@@ -536,9 +544,7 @@ def neighbour_starts(cfg: SweepConfig, part: Path, method: str, idx: list[int], 
     if not gaits:
         return none
     stack = {k: np.concatenate([r[k] for r in rows]) for k in STATE_FIELDS}
-    points = np.asarray([cfg.grid_point(int(g)) for g in gaits], float)
-    want = np.asarray([cfg.grid_point(i) for i in idx], float)
-    pick = np.argmin(((want[:, None, :] - points[None]) ** 2).sum(-1), axis=1)
+    pick = _nearest(cfg, [cfg.grid_point(i) for i in idx], gaits)
     pad = lambda a: np.concatenate([a, np.repeat(a[-1:], n - len(idx), 0)])  # noqa: E731
     take = {k: pad(v[pick]) for k, v in stack.items()}
     qp = template.qp._replace(x=take["qp_x"], z=take["qp_z"], y=take["qp_y"])
@@ -648,9 +654,7 @@ def by_difficulty(cfg: SweepConfig, method: str, points: list, level: int, rows:
     known = [r for r in rows if r["method"] == method and r["_level"] is not None and r["_level"] < level]
     if not known:
         return list(points)
-    at = np.asarray([cfg.grid_point(int(r["gait_index"])) for r in known], float)
-    want = np.asarray(points, float)
-    near = np.argmin(((want[:, None, :] - at[None]) ** 2).sum(-1), axis=1)
+    near = _nearest(cfg, points, [r["gait_index"] for r in known])
     order = sorted(range(len(points)), key=lambda k: (_cost(known[near[k]]), k))
     return [points[k] for k in order]
 
