@@ -147,6 +147,30 @@ def _init_custom_calls() -> None:
         jax.jit(jnp.linalg.solve).lower(jnp.eye(2), jnp.ones(2))
 
 
+@contextlib.contextmanager
+def _xla_cache_bypassed():
+    """Compile afresh: neither read nor write JAX's persistent cache.
+
+    An executable that was itself loaded from that cache serializes without
+    the compiled code of some of its kernels, and the stored copy then fails
+    when it runs ("NOT_FOUND: Function reverse_concatenate_fusion not found",
+    tests/test_cache.py reproduces it). Turning ``jax_enable_compilation_cache``
+    off is not enough: JAX decides once per process whether the cache is in
+    use (``compilation_cache.is_cache_used``) and keeps reading it, so the
+    decision is reset on the way in and again on the way out."""
+    import jax
+    from jax.experimental.compilation_cache import compilation_cache as cc
+
+    enabled = jax.config.jax_enable_compilation_cache
+    jax.config.update("jax_enable_compilation_cache", False)
+    cc.reset_cache()
+    try:
+        yield
+    finally:
+        jax.config.update("jax_enable_compilation_cache", enabled)
+        cc.reset_cache()
+
+
 def load_or_compile(fn, args: tuple, key: str):
     """``fn.lower(*args).compile()``, kept on disk as a whole executable.
 
@@ -187,15 +211,8 @@ def load_or_compile(fn, args: tuple, key: str):
     with compile_lock(digest):
         if path.is_file() and (exe := load()) is not None:  # another process wrote it meanwhile
             return exe, time.perf_counter() - t0, True
-        # compiled afresh, not loaded from the XLA cache above: an executable that
-        # came from there serializes without some of its functions (measured:
-        # "Function add_add_fusion.2 not found" on loading it)
-        xla_cache = jax.config.jax_enable_compilation_cache
-        jax.config.update("jax_enable_compilation_cache", False)
-        try:
+        with _xla_cache_bypassed():
             exe = fn.lower(*args).compile()
-        finally:
-            jax.config.update("jax_enable_compilation_cache", xla_cache)
         try:
             blob = pickle.dumps(se.serialize(exe))
             path.parent.mkdir(parents=True, exist_ok=True)

@@ -109,3 +109,47 @@ def test_stored_executable_loads_without_tracing(tmp_path, monkeypatch):
     assert not loaded3 and np.array_equal(exe3(x)["y"], exe1(x)["y"])
     monkeypatch.setattr(cache, "_active", None)  # cache off: always compiled
     assert not cache.load_or_compile(make(), (x,), "law")[2]
+
+
+# a fresh process: store one executable under the key argv[1] with load_or_compile,
+# after another compile has made JAX decide that its persistent cache is in use
+_STORE_CHILD = r"""
+import json, sys
+import numpy as np
+import jax, jax.numpy as jnp
+import jaxcam
+from jaxcam import cache
+jax.config.update("jax_persistent_cache_min_compile_time_secs", 0)  # every program is a cache entry
+def f(x):  # several fusions, each a kernel of its own in the XLA:CPU executable
+    y = jnp.concatenate([jnp.sin(x), jnp.cos(x) ** 2, x[::-1]])
+    for _ in range(5):
+        y = jnp.concatenate([jnp.tanh(y[: x.size]) * 2.0, y[::-1] @ jnp.outer(y, y)[:, : 2 * x.size]])
+    return jnp.cumsum(y)
+x = jnp.linspace(0.0, 1.0, 7)
+jax.jit(lambda a: 2.0 * a + 1.0)(x).block_until_ready()
+exe, _, loaded = cache.load_or_compile(jax.jit(f), (x,), sys.argv[1])
+before = set(cache._active.glob("jit_*"))
+jax.jit(lambda a: jnp.exp(a) - 3.0)(x).block_until_ready()  # after it, the XLA cache is used again
+print(json.dumps({"loaded": loaded, "out": np.asarray(exe(x)).tolist(),
+                  "xla_written_after": len(set(cache._active.glob("jit_*")) - before)}))
+"""
+
+
+def test_stored_executable_is_never_one_loaded_from_the_xla_cache(tmp_path):
+    """A program stored under a second key (the same XLA program, another
+    load_or_compile key) is compiled afresh, not taken from JAX's cache: an
+    executable loaded from there serializes without some of its kernels, and the
+    third process's run failed with "NOT_FOUND: Function ... not found" (the
+    CI failure of test_cli_plan_writes_npz_json_and_figures)."""
+    env = dict(os.environ, JAXCAM_CACHE_DIR=str(tmp_path / "xla"))
+
+    def child(key):
+        r = subprocess.run([sys.executable, "-c", _STORE_CHILD, key], env=env, capture_output=True, text=True,
+                           timeout=600)
+        assert r.returncode == 0, r.stderr[-3000:]
+        return json.loads(r.stdout.strip().splitlines()[-1])
+
+    first, second, third = child("k1"), child("k2"), child("k2")
+    assert (first["loaded"], second["loaded"], third["loaded"]) == (False, False, True)
+    assert third["out"] == second["out"] == first["out"]
+    assert first["xla_written_after"] == 1  # the bypass ends with the compile it was for
