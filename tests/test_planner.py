@@ -314,10 +314,12 @@ def test_relative_state_carries_to_a_gait_and_back(accel_limited):
         planner._interior(planner.default_swing_waypoints(p, ST))))
 
 
-@pytest.mark.xfail(strict=True, reason="Algorithm 1's fixed point depends on its start: the swing QPs are flat along "
-                   "some directions of W, ADMM stops centimetres from their optimum, where its warm start puts it "
-                   "(offsets 2.7e-4 m, swing 54 mm from the cold plan); polished QPs remove that but 2-cycle on the "
-                   "sweep gait (swing_qp.SWING_SOLVER, issue 19)")
+@pytest.mark.xfail(strict=True, reason="Algorithm 1 with inexact (unpolished) swing QPs has no fixed point to reach: "
+                   "warm-started ADMM moves W along the QPs' poorly conditioned directions every iteration, the "
+                   "offsets creep by ~1e-5 m an iteration, and where the tolerance stops them depends on the start "
+                   "(offsets 2.7e-4 m, swing 54 mm from the cold plan); with polished QPs the fixed point is unique "
+                   "where reached but the iteration 2-cycles on half the sweep gaits, relaxed or not "
+                   "(swing_qp.SWING_SOLVER; experiments/benchmarks/README.md, issue 19 session 14)")
 def test_continued_fixed_point_is_the_cold_one_to_the_tolerance(accel_limited):
     """Continuation: a gait 1 cm and 10 ms away, started from this gait's
     converged state (offsets, swing relative to its own default, QP iterates),
