@@ -511,14 +511,17 @@ class PlanStart(NamedTuple):
         of W) measured from gait ``p``'s Section III swing: the form that
         carries to another gait (:meth:`at`). The offsets are per waypoint
         already; the QP's duals are per constraint row."""
-        W0 = default_swing_waypoints(p, st, self.W.shape[1] // 3)
-        return PlanStart(self.delta_e_xy, self.W - W0, self.qp._replace(x=self.qp.x - _interior(W0)))
+        return self._swing_shifted(p, st, -1.0)
 
     def at(self, p: gait.GaitParams, st: gait.GaitStructure) -> "PlanStart":
         """A :meth:`relative` state put on gait ``p``'s swing: continuation, a
         neighbouring gait's converged plan as this gait's start."""
+        return self._swing_shifted(p, st, 1.0)
+
+    def _swing_shifted(self, p: gait.GaitParams, st: gait.GaitStructure, sign: float) -> "PlanStart":
+        """W and the QP's primal plus ``sign`` x gait ``p``'s Section III swing."""
         W0 = default_swing_waypoints(p, st, self.W.shape[1] // 3)
-        return PlanStart(self.delta_e_xy, self.W + W0, self.qp._replace(x=self.qp.x + _interior(W0)))
+        return PlanStart(self.delta_e_xy, self.W + sign * W0, self.qp._replace(x=self.qp.x + sign * _interior(W0)))
 
 
 def _interior(W: jax.Array) -> jax.Array:

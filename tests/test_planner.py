@@ -310,7 +310,7 @@ def test_relative_state_carries_to_a_gait_and_back(accel_limited):
     for a, b in zip(jax.tree_util.tree_leaves(back), jax.tree_util.tree_leaves(s)):
         np.testing.assert_allclose(a, b, atol=1e-15)
     rel = cold(p).relative(p, ST)
-    assert np.all(np.asarray(rel.W) == 0.0) and np.all(np.asarray(rel.qp.x)[:, :] == -np.asarray(
+    assert np.all(np.asarray(rel.W) == 0.0) and np.all(np.asarray(rel.qp.x) == -np.asarray(
         planner._interior(planner.default_swing_waypoints(p, ST))))
 
 

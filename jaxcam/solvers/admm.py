@@ -335,7 +335,6 @@ class ADMM:
         if int(self.polish_passes) < 0:
             raise ValueError(f"ADMM.polish_passes = {self.polish_passes}: must be >= 0")
 
-
     # -- jaxopt-style pieces -------------------------------------------------
     def scale(self, qp: QP, s: ADMMSettings) -> tuple[QP, Scaling]:
         """Ruiz equilibration, then the per-row rho folded into the rows."""
