@@ -376,7 +376,7 @@ class PlannerSettings(NamedTuple):
     tol: float = 1e-5  # |Delta E_k+1 - Delta E_k|_inf (m), line 21
     weights: swing_qp.SwingWeights = swing_qp.SwingWeights()
     bounds: swing_qp.SwingBounds = swing_qp.SwingBounds()
-    # the swing QPs are flat along some directions of W (x is set to ~1e-1
+    # the swing QPs are nearly flat along some directions of W (x is set to ~1e-1
     # relative at any eps while the cost is optimal to ~1e-4 relative and
     # the bounds are met to ~1e-3 rad/s): rho 1e-3 solves them in ~15
     # iterations instead of ~280 (experiments/benchmarks/bench_qp.py); not

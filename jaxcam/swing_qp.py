@@ -109,13 +109,15 @@ class PhaseData(NamedTuple):
 SWING_SOLVER = ADMM(check_every=5, scaling_sweeps=5)
 """The planner's ADMM for eq. (21): checks every 5 steps (these QPs converge
 in 10 to 30), 5 Ruiz sweeps (3 left badly scaled ones at thousands of steps).
-Not polished (``ADMM(polish=True)``), though these QPs are flat along some
-directions of W, where ADMM's solution at the tolerance is centimetres from
-the optimum and depends on its warm start: with exact (polished) solutions
-Algorithm 1 falls into 2-cycles on the sweep gait (offsets alternating 1.4 mm
-apart at 0.2 m in 0.7 s; 29 of the default map's 48 CAM-aware gaits then
-never converge), which ADMM's inexact warm-started steps damp
-(experiments/benchmarks/README.md, issue 19)."""
+Not polished (``ADMM(polish=True)``), though these QPs are poorly
+conditioned along some directions of W (nearly flat; positive definite, the
+swing-rate terms alone span 1e-1 to 6e4 on the knots), where ADMM's solution
+at the tolerance is centimetres from the optimum and depends on its warm
+start; polished solutions depend on it too (two KKT points within the
+tolerances), and with them Algorithm 1 falls into 2-cycles on the sweep gait
+(offsets alternating 1.4 mm apart at 0.2 m in 0.7 s; 29 of the default map's
+48 CAM-aware gaits then never converge), which ADMM's inexact warm-started
+steps damp (experiments/benchmarks/README.md, issue 19)."""
 
 
 class SwingQPResult(NamedTuple):
