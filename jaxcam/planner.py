@@ -376,17 +376,13 @@ class PlannerSettings(NamedTuple):
     tol: float = 1e-5  # |Delta E_k+1 - Delta E_k|_inf (m), line 21
     weights: swing_qp.SwingWeights = swing_qp.SwingWeights()
     bounds: swing_qp.SwingBounds = swing_qp.SwingBounds()
-    # the swing QPs are nearly flat along some directions of W (x is set to ~1e-1
-    # relative at any eps while the cost is optimal to ~1e-4 relative and
-    # the bounds are met to ~1e-3 rad/s): rho 1e-3 solves them in ~15
-    # iterations instead of ~280 (experiments/benchmarks/bench_qp.py); not
-    # polished (swing_qp.SWING_SOLVER says why). eps 1e-5, not 1e-4:
-    # warm-started from the previous iteration, a QP at 1e-4 stops after its
-    # first residual check, so W moves a few ADMM steps per iteration and the
-    # offsets creep (2e-4 m an iteration after 12 on the sweep gait at 0.3 m
-    # in 0.7 s, never within tol 1e-4); at 1e-5 the same plan is within 1e-4
-    # after 4 iterations. max_iter 4000: QPs whose joint
-    # limits bind need up to ~1000 iterations at 1e-5 (unbound ones 5 to 30;
+    # the swing QPs are nearly flat along some directions of W: rho 1e-3 solves
+    # them in ~15 iterations instead of ~280 (experiments/benchmarks/bench_qp.py),
+    # and the polish (swing_qp.SWING_SOLVER) takes ADMM's iterate to the exact
+    # solution in 1 to 15 active-set passes, about as many at eps 1e-3 as at 1e-5
+    # (eps sets how far ADMM goes first: 14 / 6 iterations cold / warm at 1e-3,
+    # 76 / 13 at 1e-5, issue 19). max_iter 4000: unpolished, QPs whose joint
+    # limits bind needed up to ~1000 iterations at 1e-5 (unbound ones 5 to 30;
     # experiments/benchmarks/README.md)
     qp: ADMMSettings = ADMMSettings(rho=1e-3, eps_abs=1e-5, eps_rel=1e-5, max_iter=4000)
     qd_scale: float = 1.0  # scales q_dot_max (what-if studies, tests)
@@ -484,7 +480,8 @@ def _cold_start(st: gait.GaitStructure, n_sw: int, midpoints: bool = True) -> QP
     m = n_s * (6 + 2 * 6)  # samples x (cartesian, q_dot, q_ddot)
     z = lambda *shape: jnp.zeros((st.n_steps,) + shape)  # noqa: E731
     i = jnp.zeros(st.n_steps, jnp.int32)
-    return QPSolution(z(n), z(m), z(m), jnp.zeros((st.n_steps, m), jnp.int8), i, i, z(), z())
+    return QPSolution(z(n), z(m), z(m), jnp.zeros((st.n_steps, m), jnp.int8), i, i, z(), z(),
+                      jnp.zeros(st.n_steps, bool))
 
 
 class PlanStart(NamedTuple):

@@ -77,11 +77,10 @@ SWEEP_KEYS = {"gait", "robot", "methods", "max_iter", "chunk", "per_interval", "
 REFINE_KEYS = {"stride", "continuation"}
 """``refine:`` of a sweep YAML (:mod:`jaxcam.refine`): ``stride``, the coarse
 lattice's spacing in grid points, a power of two; ``continuation`` (default
-false): each gait a finer level plans starts Algorithm 1 from the converged
+true): each gait a finer level plans starts Algorithm 1 from the converged
 state of its nearest gait planned at a coarser level (:func:`neighbour_starts`):
-fewer iterations, but not the cold start's plan (its swing ends centimetres
-away, its margins ~1 mm: Algorithm 1's fixed point depends on where it
-starts, tests/test_planner.py), so off unless asked for."""
+fewer iterations to the cold start's plan (the same fixed point, to the
+tolerance: tests/test_planner.py, tests/test_sweep.py)."""
 
 
 class SweepConfigError(ValueError):
@@ -108,7 +107,7 @@ class SweepConfig:
     raw: dict  # the YAML as read
     grid_shape: tuple[int, ...] | None = None  # points per grid axis, in the YAML's order (None: a points list)
     refine_stride: int | None = None  # frontier refinement (None: every gait planned)
-    continuation: bool = False  # refined: start from a planned neighbour's converged state
+    continuation: bool = True  # refined: start from a planned neighbour's converged state
 
     def grid_point(self, g: int) -> tuple[int, int]:
         """Gait ``g``'s index pair on the two varying axes of a refined grid."""
@@ -258,7 +257,7 @@ def load_sweep(path: str | os.PathLike) -> SweepConfig:
             refine_stride = refine.check_stride(ref["stride"])
         except ValueError as e:
             raise SweepConfigError(str(e)) from e
-        continuation = ref.get("continuation", False)
+        continuation = ref.get("continuation", True)
         if not isinstance(continuation, bool):
             raise SweepConfigError(f"refine.continuation: {continuation!r} must be true or false")
         varying = [n for n in (grid_shape or ()) if n > 1]
@@ -357,6 +356,9 @@ def verdict(model: planner.PlannerModel, p: gait.GaitParams, st: gait.GaitStruct
         "limit_scale_min": jnp.min(cp.limit_scale),
         "converged": converged,  # the baseline has nothing to iterate
         "qp_status_max": jnp.max(status),
+        # every swing QP of the last iteration at its exact solution (swing_qp.SWING_SOLVER);
+        # an unpolished one is ADMM's iterate, which depends on its warm start
+        "qp_polished": jnp.all(cp.qp.polished) if method in ("swing", "cam") else jnp.asarray(True),
     }
 
 
@@ -415,7 +417,7 @@ def _executable(key, fn, args):
 RESULT_COLUMNS = ["reason", "feasible", "cop_margin_min", "qdot_ratio_max", "qddot_ratio_max", "torque_ratio_max",
                   "friction_ratio_max", "cop_err_mean_x",
                   "cop_err_mean_y", "cop_err_max_x", "cop_err_max_y", "ik_residual_max", "iterations", "converged",
-                  "qp_status_max", "limit_scale_min",
+                  "qp_status_max", "qp_polished", "limit_scale_min",
                   "start_gait"]  # the gait whose converged state Algorithm 1 started from (-1: cold, iteration 0)
 TIMING_COLUMNS = ["seconds_per_gait"]
 

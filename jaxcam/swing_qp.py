@@ -106,18 +106,19 @@ class PhaseData(NamedTuple):
     cam_rate_ref: jax.Array
 
 
-SWING_SOLVER = ADMM(check_every=5, scaling_sweeps=5)
+SWING_SOLVER = ADMM(check_every=5, scaling_sweeps=5, polish=True)
 """The planner's ADMM for eq. (21): checks every 5 steps (these QPs converge
-in 10 to 30), 5 Ruiz sweeps (3 left badly scaled ones at thousands of steps).
-Not polished (``ADMM(polish=True)``), though these QPs are poorly
-conditioned along some directions of W (nearly flat; positive definite, the
-swing-rate terms alone span 1e-1 to 6e4 on the knots), where ADMM's solution
-at the tolerance is centimetres from the optimum and depends on its warm
-start; polished solutions depend on it too (two KKT points within the
-tolerances), and with them Algorithm 1 falls into 2-cycles on the sweep gait
-(offsets alternating 1.4 mm apart at 0.2 m in 0.7 s; 29 of the default map's
-48 CAM-aware gaits then never converge), which ADMM's inexact warm-started
-steps damp (experiments/benchmarks/README.md, issue 19)."""
+in 10 to 90), 5 Ruiz sweeps (3 left badly scaled ones at thousands of steps),
+polished to the exact solution (:meth:`ADMM.polished`). These QPs are poorly
+conditioned along some directions of W (positive definite, the swing-rate
+terms alone span 1e-1 to 6e4 on the knots) and nearly degenerate (rows with
+slack 1e-6 to 1e-4 at the optimum beside the 5 to 7 active ones): ADMM's
+iterate at the tolerance is centimetres from the optimum, and where it
+stops depends on its warm start, so Algorithm 1 fed with it has no fixed
+point (the offsets creep ~1e-5 m an iteration, stopped by the tolerance where
+the start decides). The polished solution is the same from any start, and
+Algorithm 1 converges linearly (ratio ~0.15) to one plan, cold or continued
+(experiments/benchmarks/README.md, issue 19)."""
 
 
 class SwingQPResult(NamedTuple):

@@ -69,7 +69,7 @@ _run_polished = jax.jit(lambda qp, s: ADMM(polish=True).run(qp, s))
 @pytest.mark.parametrize("kind", ["well", "bad"])
 def test_polishing_reaches_the_exact_solution_from_a_loose_tolerance(kind):
     """At eps 1e-3 ADMM's iterate is millimetres off Clarabel's solution; polished
-    (the active set it sits on solved exactly, wrong-sign rows dropped), it is
+    (the active set it sits on solved exactly and mended), it is
     Clarabel's to 1e-6 and a KKT point to 1e-8, with the same status and count.
     A problem stopped at max_iter is left as ADMM had it."""
     loose = ADMMSettings(eps_abs=1e-3, eps_rel=1e-3, max_iter=60000)
@@ -89,6 +89,36 @@ def test_polishing_reaches_the_exact_solution_from_a_loose_tolerance(kind):
     capped = ADMMSettings(eps_abs=1e-12, eps_rel=1e-12, max_iter=50)
     a, b = _run(_jnp(qp), capped), _run_polished(_jnp(qp), capped)
     assert int(b.status) == Status.MAX_ITER and np.array_equal(np.asarray(a.x), np.asarray(b.x))
+    assert not bool(b.polished) and bool(pol.polished)
+
+
+_run_polished_from = jax.jit(lambda qp, s, init: ADMM(polish=True).run(qp, s, init))
+
+
+@pytest.mark.parametrize("kind", ["well", "bad"])
+def test_polished_solution_does_not_depend_on_the_warm_start(kind):
+    """A strictly convex QP has one solution; polished, ADMM returns it from any
+    start. Warm started from a neighbouring problem's solution and from random
+    iterates, ADMM stops at a tolerance 1e-5 in different places (the
+    unpolished iterates differ), the polished ones agree with the cold one to
+    1e-12 and with Clarabel to 1e-6 ("bad": more active rows than variables,
+    some weakly active, the degenerate case)."""
+    s = ADMMSettings(eps_abs=1e-5, eps_rel=1e-5, max_iter=60000)
+    qp, _, _ = _problem(kind, 600, 20)
+    x_ref, _, _ = clarabel_solve(*qp)
+    cold = _run_polished(_jnp(qp), s)
+    rng = np.random.default_rng(3)
+    near = _run(_jnp(qp._replace(q=qp.q + 1e-2 * rng.standard_normal(qp.q.shape))), s)
+    noise = near._replace(x=jnp.asarray(rng.standard_normal(qp.q.shape)), z=jnp.asarray(rng.standard_normal(qp.l.shape)),
+                          y=jnp.asarray(rng.standard_normal(qp.l.shape)))
+    raw = []
+    for init in (near, noise):
+        raw.append(np.asarray(_run(_jnp(qp), s, init).x))
+        pol = _run_polished_from(_jnp(qp), s, init)
+        assert int(pol.status) == Status.SOLVED and bool(pol.polished)
+        assert np.max(np.abs(np.asarray(pol.x) - np.asarray(cold.x))) <= 1e-12
+    assert bool(cold.polished) and np.max(np.abs(np.asarray(cold.x) - x_ref)) <= 1e-6
+    assert np.max(np.abs(raw[0] - raw[1])) > 1e-6  # the iterates alone remember where they started
 
 
 def test_infeasibility_certificates():

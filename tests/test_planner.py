@@ -314,26 +314,22 @@ def test_relative_state_carries_to_a_gait_and_back(accel_limited):
         planner._interior(planner.default_swing_waypoints(p, ST))))
 
 
-@pytest.mark.xfail(strict=True, reason="Algorithm 1 with inexact (unpolished) swing QPs has no fixed point to reach: "
-                   "warm-started ADMM moves W along the QPs' poorly conditioned directions every iteration, the "
-                   "offsets creep by ~1e-5 m an iteration, and where the tolerance stops them depends on the start "
-                   "(offsets 2.7e-4 m, swing 54 mm from the cold plan); with polished QPs the fixed point is unique "
-                   "where reached but the iteration 2-cycles on half the sweep gaits, relaxed or not "
-                   "(swing_qp.SWING_SOLVER; experiments/benchmarks/README.md, issue 19 session 14)")
 def test_continued_fixed_point_is_the_cold_one_to_the_tolerance(accel_limited):
     """Continuation: a gait 1 cm and 10 ms away, started from this gait's
     converged state (offsets, swing relative to its own default, QP iterates),
     reaches the plan of its cold start to the fixed point's accuracy, in fewer
     iterations. The accuracy bound from the contraction L measured on the cold
     run's changes: each iterate stopped at |x_k+1 - x_k| <= tol lies within
-    tol L / (1 - L) of the fixed point, so the two within twice that. It does
-    not hold yet (strict xfail: it fails on the offsets' bound); once it
-    does, continuation can be the refined sweeps' default."""
+    tol L / (1 - L) of the fixed point, so the two within twice that. It
+    holds because the swing QPs are polished to their exact solutions
+    (swing_qp.SWING_SOLVER): ADMM's iterates alone stop where their warm
+    start decides, and the two plans were 2.7e-4 m apart."""
     model, p, run, cold, cam = accel_limited
     q = gait.make_params(ST, step_length=0.31, t_ss=0.71, t_ds=0.2, t_settle=0.6, com_height=0.82)
     c = run(q, cold(q))
     w = run(q, planner.PlanStart.of(cam).relative(p, ST).at(q, ST))
     assert bool(c.converged) and bool(w.converged)
+    assert np.all(np.asarray(c.qp.polished)) and np.all(np.asarray(w.qp.polished))
     d = np.asarray(c.delta)[: int(c.iterations)]
     L = np.max(d[1:] / d[:-1])
     assert 0.0 < L < 1.0

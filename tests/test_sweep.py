@@ -219,21 +219,22 @@ def test_grid_expansion_and_derived_timings(tmp_path):
 
 
 def test_refined_levels_start_from_a_coarser_neighbour(straight):
-    """Continuation in a refined sweep (refine.continuation true): a gait of level 1
-    starts Algorithm 1 from the converged state of the nearest gait that level 0
-    planned (its state file beside its part), reaching the cold start's verdict in
-    fewer iterations; by default it starts cold. Its margins are not the cold
-    plan's to the tolerance (the CoP margin moved 0.7 mm here: the fixed point
-    depends on its start, the strict xfail of tests/test_planner.py), which is why
-    continuation is opt-in. Parts are computed one by one (compute_part, the
-    workers' entry point) with the executable the `straight` fixture compiled."""
+    """Continuation in a refined sweep (refine.continuation, default true): a gait
+    of level 1 starts Algorithm 1 from the converged state of the nearest gait
+    that level 0 planned (its state file beside its part) and reaches the cold
+    start's plan in fewer iterations: the same verdict, the CoP margin within
+    the tolerance (the swing QPs are polished, so the fixed point does not
+    depend on the start; unpolished, the margin moved 0.7 mm here). With
+    ``continuation: false`` it starts cold. Parts are computed one by one
+    (compute_part, the workers' entry point) with the executable the
+    `straight` fixture compiled."""
     from jaxcam.sweep import compute_part, state_path
 
     tmp, _, _, _ = straight
     grid = {"step_length": {"start": 0.15, "stop": 0.25, "num": 3}, "step_duration": [0.8, 0.9], "ds_share": 0.22}
-    on = load_sweep(_write(tmp, "cont_on", methods=["cam"], points=None, grid=grid,
-                           refine={"stride": 2, "continuation": True}))
-    off = load_sweep(_write(tmp, "cont_off", methods=["cam"], points=None, grid=grid, refine={"stride": 2}))
+    on = load_sweep(_write(tmp, "cont_on", methods=["cam"], points=None, grid=grid, refine={"stride": 2}))
+    off = load_sweep(_write(tmp, "cont_off", methods=["cam"], points=None, grid=grid,
+                            refine={"stride": 2, "continuation": False}))
     assert on.continuation and not off.continuation
     a, b = on.gait_at((0, 0)), on.gait_at((1, 0))
     rows = {}
@@ -248,6 +249,7 @@ def test_refined_levels_start_from_a_coarser_neighbour(straight):
     assert warm["start_gait"] == a and cold["start_gait"] == -1
     assert warm["converged"] and cold["converged"] and warm["reason"] == cold["reason"]
     assert warm["iterations"] < cold["iterations"]
+    assert abs(warm["cop_margin_min"] - cold["cop_margin_min"]) <= on.tol
 
 
 def test_level_points_are_chunked_by_the_cost_of_their_coarser_neighbours(tmp_path):

@@ -21,3 +21,4 @@ grid:
   ds_share: 0.22
 refine:
   stride: 8          # the coarse lattice: every 8th gait on each axis (44 mm, 65 ms)
+  continuation: true # finer levels start from their nearest coarser gait's converged plan (the default)

@@ -1,6 +1,6 @@
 """Benchmark: Algorithm 1 from a neighbour's converged state against a cold start.
 
-    python experiments/benchmarks/bench_continuation.py [--polish]
+    python experiments/benchmarks/bench_continuation.py [--no-polish]
 
 The planner test's gait (tests/test_planner.py: 2 steps, 0.3 m in 0.7 s, a
 30 rad/s^2 acceleration limit) is planned cold; three gaits up to 1 cm and
@@ -8,8 +8,9 @@ The planner test's gait (tests/test_planner.py: 2 steps, 0.3 m in 0.7 s, a
 swing relative to each gait's own default, swing-QP iterates:
 ``PlanStart.relative(...).at(...)``) and from its offsets alone. Printed per
 start: Algorithm 1's iterations, its changes, and how far the offsets and the
-swing end from the cold plan's. ``--polish`` polishes the swing QPs
-(``ADMM(polish=True)``; the planner's are not, swing_qp.SWING_SOLVER).
+swing end from the cold plan's. ``--no-polish`` leaves the swing QPs at
+ADMM's iterates (the planner polishes them, swing_qp.SWING_SOLVER): the
+comparison that shows why.
 """
 
 import sys
@@ -25,9 +26,9 @@ import jaxcam  # noqa: E402
 from jaxcam import gait, planner, swing_qp  # noqa: E402
 from jaxcam.solvers import ADMM  # noqa: E402
 
-if "--polish" in sys.argv:
+if "--no-polish" in sys.argv:
     d = list(swing_qp.solve_swing_qp.__defaults__)
-    d[-1] = ADMM(check_every=5, scaling_sweeps=5, polish=True)
+    d[-1] = ADMM(check_every=5, scaling_sweeps=5, polish=False)
     swing_qp.solve_swing_qp.__defaults__ = tuple(d)
 
 ST = gait.GaitStructure(n_steps=2, n_ss=12, n_ds=4, n_settle=6)
@@ -52,7 +53,7 @@ def show(name, r):
 p = params(0.3, 0.7)
 t0 = time.perf_counter()
 base = run(p, cold(p))
-print(f"compile + first plan {time.perf_counter() - t0:.0f} s; swing QPs polished: {'--polish' in sys.argv}")
+print(f"compile + first plan {time.perf_counter() - t0:.0f} s; swing QPs polished: {'--no-polish' not in sys.argv}")
 show("0.300 m 0.700 s cold", base)
 for L, T in [(0.31, 0.71), (0.305, 0.705), (0.3055, 0.708)]:
     q = params(L, T)

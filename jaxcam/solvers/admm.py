@@ -80,13 +80,15 @@ class ADMMSettings(NamedTuple):
     rho_eq_scale: float = 1e3
     rho_min: float = 1e-6  # rho on free rows (l = -inf, u = +inf)
     adaptive_rho_tolerance: float = 5.0  # refactor when rho moves by this factor
+    eps_polish: float = 1e-9  # a polished solution's KKT tolerance (relative, ADMM(polish=True))
 
 
 class QPSolution(NamedTuple):
     """Unscaled primal x (n,), constraint values z = A x (m,), duals y (m,)
     (y > 0: upper bound active, y < 0: lower), the active set (int8 per row:
     +1 on the upper bound, -1 on the lower, 0 strictly inside; equalities +1),
-    status, iteration count and the unscaled infinity-norm residuals at exit."""
+    status, iteration count, the unscaled infinity-norm residuals at exit and
+    whether the solution is ADMM's iterate polished (``ADMM(polish=True)``)."""
 
     x: jax.Array
     z: jax.Array
@@ -96,6 +98,7 @@ class QPSolution(NamedTuple):
     iterations: jax.Array
     prim_res: jax.Array
     dual_res: jax.Array
+    polished: jax.Array
 
 
 class Scaling(NamedTuple):
@@ -121,6 +124,7 @@ class ADMMState(NamedTuple):
     status: jax.Array
     prim_res: jax.Array
     dual_res: jax.Array
+    polished: jax.Array  # bool: the iterate was replaced by its polished solution
 
 
 _BOUND_CLIP = 1e4  # scaling factors stay within [1/1e4, 1e4], as OSQP
@@ -312,15 +316,16 @@ class ADMM:
     diff: "implicit" (KKT of the active set) or "unroll" (``unroll_iters``
       steps, differentiated by JAX).
     polish: OSQP's solution polishing (:meth:`polished`): the solved QP's active
-      set solved exactly, mended by ``polish_passes`` active-set updates,
-      kept where it is a KKT point within the tolerances.
+      set solved exactly, mended by up to ``polish_passes`` active-set updates
+      (one row joins or the wrong-sign rows leave per pass; the planner's
+      swing QPs need 1 to 15), kept where it is a KKT point to ``eps_polish``.
     """
 
     check_every: int = 25
     scaling_sweeps: int = 10
     adaptive_rho: bool = False
     polish: bool = False
-    polish_passes: int = 4
+    polish_passes: int = 24
     diff: str = "implicit"
     unroll_iters: int = 200
 
@@ -359,6 +364,7 @@ class ADMM:
             K_inv=_factor(qp_s, rho, s.sigma), iterations=jnp.zeros((), jnp.int32),
             status=jnp.asarray(Status.RUNNING, jnp.int32),
             prim_res=jnp.asarray(jnp.inf, dt), dual_res=jnp.asarray(jnp.inf, dt),
+            polished=jnp.asarray(False),
         )
 
     def update(self, qp_s: QP, sc: Scaling, s: ADMMSettings, state: ADMMState) -> ADMMState:
@@ -383,52 +389,62 @@ class ADMM:
         return state
 
     def polished(self, qp_s: QP, sc: Scaling, s: ADMMSettings, state: ADMMState) -> ADMMState:
-        """Solution polishing [OSQP Sec. 4.3]: ADMM's iterate meets the
-        tolerances but is accurate only to them (along the weak directions of
-        an ill-conditioned P, to far less). The rows its z sits on a bound of
+        """Solution polishing [OSQP Sec. 4.3], carried to the QP's exact solution.
+
+        ADMM's iterate meets the tolerances but is accurate only to them (along
+        the weak directions of an ill-conditioned P, to far less, and where it
+        stops depends on its warm start). The rows its z sits on a bound of
         start an active set; the equality-constrained QP on it is solved
         exactly (the KKT system of :func:`_kkt_transpose_solve`, regularised,
-        with iterative refinement). A guess with rows that ADMM left weakly
-        on a bound gives some of them duals of the wrong sign: up to
-        ``polish_passes`` times those rows are dropped and the system solved
-        again. The first solution that is a KKT point within the tolerances
-        (primal feasible, the active bounds' dual signs, stationary) is kept;
-        if none is, ADMM's iterate stays."""
+        with iterative refinement). Then, up to ``polish_passes`` times, the
+        set is mended as a primal active-set method does: if some rows' duals
+        have the wrong sign, those rows leave it; otherwise the row whose
+        bound the solution violates most joins it. The first solution that
+        is a KKT point to ``eps_polish`` in the scaled problem (feasible, the
+        active bounds' dual signs; stationary by construction) is kept: a
+        strictly convex QP has one, so a polished solution does not depend on
+        where ADMM started. If no pass reaches it, ADMM's iterate stays
+        (``QPSolution.polished`` False)."""
         eq = qp_s.u - qp_s.l < 1e-10 * (1.0 + jnp.abs(qp_s.u))  # as _fold_row_rho (one-sided rows: inf < inf is false)
         A = qp_s.A
 
         def candidate(active):
-            """The exact solution on ``active``, whether it is a KKT point within the
-            tolerances, and the active set without its rows of the wrong dual sign."""
+            """The exact solution on ``active``, whether it is a KKT point to
+            eps_polish, and the mended active set."""
             b = jnp.where(active > 0, qp_s.u, jnp.where(active < 0, qp_s.l, 0.0))
             x, y = _kkt_transpose_solve(qp_s, active, -qp_s.q, b)
-            z = jnp.clip(A.mv(x), qp_s.l, qp_s.u)
-            prim, dual, prim_scale, dual_scale = _residuals(qp_s, sc, x, z, y)
-            tol_d = s.eps_abs + s.eps_rel * dual_scale
-            y_u = sc.E * y / sc.c  # unscaled duals: their signs against the tolerance
-            sign_ok = jnp.all(jnp.where(~eq & (active > 0), y_u >= -tol_d, True)
-                              & jnp.where(~eq & (active < 0), y_u <= tol_d, True))
-            ok = (sign_ok & (prim <= s.eps_abs + s.eps_rel * prim_scale) & (dual <= tol_d)
-                  & jnp.all(jnp.isfinite(x)) & jnp.all(jnp.isfinite(y)))
-            wrong = ~eq & (((active > 0) & (y < 0.0)) | ((active < 0) & (y > 0.0)))
-            return (x, z, y, prim, dual), ok, jnp.where(wrong, 0, active)
+            Ax = A.mv(x)
+            tol_p = s.eps_polish * (1.0 + _inf_norm(Ax))
+            tol_d = s.eps_polish * (1.0 + _inf_norm(y))
+            wrong = ~eq & (((active > 0) & (y < -tol_d)) | ((active < 0) & (y > tol_d)))
+            over, under = Ax - qp_s.u, qp_s.l - Ax
+            violation = jnp.where(active == 0, jnp.maximum(over, under), 0.0)
+            worst = jnp.argmax(violation)
+            violated = violation[worst] > tol_p
+            finite = jnp.all(jnp.isfinite(x)) & jnp.all(jnp.isfinite(y))
+            ok = ~jnp.any(wrong) & ~violated & finite
+            added = active.at[worst].set(jnp.where(over[worst] > 0, 1, -1))
+            mended = jnp.where(jnp.any(wrong), jnp.where(wrong, 0, active), added)
+            # z on the active bounds exactly: the active set _unscale reads (and differentiates) is this one
+            z = jnp.where(active > 0, qp_s.u, jnp.where(active < 0, qp_s.l, jnp.clip(Ax, qp_s.l, qp_s.u)))
+            return (x, z, y), ok, mended
 
-        def step(_, c):
-            active, best, found = c
+        def step(c):
+            active, _, _, k = c
             sol, ok, nxt = candidate(active)
-            take = ok & ~found
-            best = jax.tree_util.tree_map(lambda a, b: jnp.where(take, a, b), sol, best)
-            return nxt, best, found | ok
+            return jnp.where(ok, active, nxt), sol, ok, k + 1
 
         at_u, at_l = state.z >= qp_s.u, state.z <= qp_s.l
         active = jnp.where(eq | at_u, 1, jnp.where(at_l, -1, 0)).astype(jnp.int32)
-        none = (state.x, state.z, state.y, state.prim_res, state.dual_res)
-        _, (x, z, y, prim, dual), found = jax.lax.fori_loop(0, self.polish_passes + 1, step,
-                                                            (active, none, jnp.asarray(False)))
+        first = (active, (state.x, state.z, state.y), jnp.asarray(False), jnp.zeros((), jnp.int32))
+        _, (x, z, y), found, _ = jax.lax.while_loop(
+            lambda c: ~c[2] & (c[3] <= self.polish_passes) & (state.status == Status.SOLVED), step, first)
         keep = found & (state.status == Status.SOLVED)
+        prim, dual, _, _ = _residuals(qp_s, sc, x, z, y)
         pick = lambda new, old: jnp.where(keep, new, old)  # noqa: E731
         return state._replace(x=pick(x, state.x), z=pick(z, state.z), y=pick(y, state.y),
-                              prim_res=pick(prim, state.prim_res), dual_res=pick(dual, state.dual_res))
+                              prim_res=pick(prim, state.prim_res), dual_res=pick(dual, state.dual_res),
+                              polished=keep)
 
     def _solve(self, qp: QP, s: ADMMSettings, init: QPSolution | None) -> QPSolution:
         qp_s, sc = self.scale(qp, s)
@@ -474,7 +490,7 @@ def _unscale(qp_s: QP, state: ADMMState, sc: Scaling) -> QPSolution:
     active = jnp.where(at_u, 1, jnp.where(at_l, -1, 0)).astype(jnp.int8)
     return QPSolution(
         x=sc.D * state.x, z=state.z / sc.E, y=sc.E * state.y / sc.c, active=active, status=state.status,
-        iterations=state.iterations, prim_res=state.prim_res, dual_res=state.dual_res,
+        iterations=state.iterations, prim_res=state.prim_res, dual_res=state.dual_res, polished=state.polished,
     )
 
 
