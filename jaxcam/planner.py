@@ -379,12 +379,11 @@ class PlannerSettings(NamedTuple):
     # the swing QPs are nearly flat along some directions of W: rho 1e-3 solves
     # them in ~15 iterations instead of ~280 (experiments/benchmarks/bench_qp.py),
     # and the polish (swing_qp.SWING_SOLVER) takes ADMM's iterate to the exact
-    # solution in 1 to 15 active-set passes, about as many at eps 1e-3 as at 1e-5
-    # (eps sets how far ADMM goes first: 14 / 6 iterations cold / warm at 1e-3,
-    # 76 / 13 at 1e-5, issue 19). max_iter 4000: unpolished, QPs whose joint
-    # limits bind needed up to ~1000 iterations at 1e-5 (unbound ones 5 to 30;
-    # experiments/benchmarks/README.md)
-    qp: ADMMSettings = ADMMSettings(rho=1e-3, eps_abs=1e-5, eps_rel=1e-5, max_iter=4000)
+    # solution; its passes hardly depend on eps (issue 19). max_iter 400: the
+    # polish also finishes a QP that ADMM left at max_iter, so 400 lose no
+    # solution that 4000 found on the default map, and a QP that is infeasible
+    # (no certificate within the cap) costs a tenth (experiments/benchmarks/README.md)
+    qp: ADMMSettings = ADMMSettings(rho=1e-3, eps_abs=1e-5, eps_rel=1e-5, max_iter=400)
     qd_scale: float = 1.0  # scales q_dot_max (what-if studies, tests)
     qdd_scale: float = 1.0  # scales q_ddot_max
     tau_scale: float = 1.0  # scales the motors' torque limits (the feasibility check, jaxcam.sweep)

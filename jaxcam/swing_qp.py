@@ -118,7 +118,8 @@ stops depends on its warm start, so Algorithm 1 fed with it has no fixed
 point (the offsets creep ~1e-5 m an iteration, stopped by the tolerance where
 the start decides). The polished solution is the same from any start, and
 Algorithm 1 converges linearly (ratio ~0.15) to one plan, cold or continued
-(experiments/benchmarks/README.md, issue 19)."""
+(experiments/benchmarks/README.md, issue 19). Of the polish's 40 passes
+(``ADMM.polish_passes``) these QPs need up to 20."""
 
 
 class SwingQPResult(NamedTuple):

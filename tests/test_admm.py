@@ -71,7 +71,8 @@ def test_polishing_reaches_the_exact_solution_from_a_loose_tolerance(kind):
     """At eps 1e-3 ADMM's iterate is millimetres off Clarabel's solution; polished
     (the active set it sits on solved exactly and mended), it is
     Clarabel's to 1e-6 and a KKT point to 1e-8, with the same status and count.
-    A problem stopped at max_iter is left as ADMM had it."""
+    So is a feasible problem stopped at max_iter; an infeasible one is left as
+    ADMM had it."""
     loose = ADMMSettings(eps_abs=1e-3, eps_rel=1e-3, max_iter=60000)
     for seed in range(2):
         qp, _, _ = _problem(kind, 600, 10 + seed)
@@ -85,11 +86,19 @@ def test_polishing_reaches_the_exact_solution_from_a_loose_tolerance(kind):
         assert float(kkt["stationarity"]) <= 1e-8 * scale
         assert float(kkt["primal"]) <= 1e-8 * (1.0 + np.max(np.abs(qp.A @ x_ref)))
         assert float(kkt["complementarity"]) <= 1e-8 * scale * (1.0 + np.max(np.abs(qp.A @ x_ref)))
+    # stopped at max_iter far from its tolerance, a feasible problem is still
+    # polished to its exact solution (SOLVED); an infeasible one has no KKT point
+    # and is left as ADMM had it
     qp, _, _ = _problem("bad", 300, 1)
+    x_ref, _, _ = clarabel_solve(*qp)
     capped = ADMMSettings(eps_abs=1e-12, eps_rel=1e-12, max_iter=50)
     a, b = _run(_jnp(qp), capped), _run_polished(_jnp(qp), capped)
-    assert int(b.status) == Status.MAX_ITER and np.array_equal(np.asarray(a.x), np.asarray(b.x))
-    assert not bool(b.polished) and bool(pol.polished)
+    assert int(a.status) == Status.MAX_ITER and int(b.status) == Status.SOLVED and bool(b.polished)
+    assert int(b.iterations) == 50 and np.max(np.abs(np.asarray(b.x) - x_ref)) <= 1e-6
+    bad = _jnp(primal_infeasible_qp(np.random.default_rng(7)))
+    a, b = _run(bad, capped), _run_polished(bad, capped)
+    assert int(b.status) == int(a.status) and not bool(b.polished)
+    assert np.array_equal(np.asarray(a.x), np.asarray(b.x))
 
 
 _run_polished_from = jax.jit(lambda qp, s, init: ADMM(polish=True).run(qp, s, init))

@@ -315,17 +315,16 @@ class ADMM:
     adaptive_rho: OSQP's rho update at each check, with refactorisation.
     diff: "implicit" (KKT of the active set) or "unroll" (``unroll_iters``
       steps, differentiated by JAX).
-    polish: OSQP's solution polishing (:meth:`polished`): the solved QP's active
-      set solved exactly, mended by up to ``polish_passes`` active-set updates
-      (one row joins or the wrong-sign rows leave per pass; the planner's
-      swing QPs need 1 to 15), kept where it is a KKT point to ``eps_polish``.
+    polish: OSQP's solution polishing (:meth:`polished`): the active set of
+      ADMM's iterate solved exactly and mended by up to ``polish_passes``
+      active-set steps to the QP's exact solution (``eps_polish``).
     """
 
     check_every: int = 25
     scaling_sweeps: int = 10
     adaptive_rho: bool = False
     polish: bool = False
-    polish_passes: int = 24
+    polish_passes: int = 40
     diff: str = "implicit"
     unroll_iters: int = 200
 
@@ -394,57 +393,94 @@ class ADMM:
         ADMM's iterate meets the tolerances but is accurate only to them (along
         the weak directions of an ill-conditioned P, to far less, and where it
         stops depends on its warm start). The rows its z sits on a bound of
-        start an active set; the equality-constrained QP on it is solved
-        exactly (the KKT system of :func:`_kkt_transpose_solve`, regularised,
-        with iterative refinement). Then, up to ``polish_passes`` times, the
-        set is mended as a primal active-set method does: if some rows' duals
-        have the wrong sign, those rows leave it; otherwise the row whose
-        bound the solution violates most joins it. The first solution that
-        is a KKT point to ``eps_polish`` in the scaled problem (feasible, the
-        active bounds' dual signs; stationary by construction) is kept: a
-        strictly convex QP has one, so a polished solution does not depend on
-        where ADMM started. If no pass reaches it, ADMM's iterate stays
+        start an active set S, and each pass solves the equality-constrained
+        QP on S exactly (the KKT system of :func:`_kkt_solver`, regularised,
+        with iterative refinement) and mends S, up to ``polish_passes`` times:
+
+        * rows whose duals have the wrong sign leave S (ADMM's set holds
+          nearly active rows that the exact solution does not);
+        * then, as the dual active-set method of Goldfarb and Idnani (Math.
+          Prog. 27, 1983) does, the most violated row p is added: its
+          multiplier grows along the KKT direction, with S's multipliers
+          kept non-negative (a row whose multiplier reaches zero first leaves
+          S and the step goes on), until p's bound holds. The dual objective
+          rises at every step, so no set comes back (adding and dropping by
+          sign alone cycled on the planner's swing QPs).
+
+        The first solution that is a KKT point to ``eps_polish`` in the scaled
+        problem (feasible, the active bounds' dual signs; stationary by
+        construction) is kept: a strictly convex QP has one, so a polished
+        solution does not depend on where ADMM started. A problem stopped at
+        max_iter is polished too, and SOLVED if a pass reaches that point (an
+        infeasible one has none). If none does, ADMM's iterate stays
         (``QPSolution.polished`` False)."""
         eq = qp_s.u - qp_s.l < 1e-10 * (1.0 + jnp.abs(qp_s.u))  # as _fold_row_rho (one-sided rows: inf < inf is false)
         A = qp_s.A
+        m = qp_s.l.shape[0]
+        dt = qp_s.q.dtype
 
-        def candidate(active):
-            """The exact solution on ``active``, whether it is a KKT point to
-            eps_polish, and the mended active set."""
+        def unit(i, sign):
+            return jnp.zeros(m, dt).at[i].set(sign)
+
+        def step(c):
+            active, p, sign_p, t_p, _, _, _, k = c
+            solve = _kkt_solver(qp_s, active)
             b = jnp.where(active > 0, qp_s.u, jnp.where(active < 0, qp_s.l, 0.0))
-            x, y = _kkt_transpose_solve(qp_s, active, -qp_s.q, b)
+            # the solution on S with row p's multiplier t_p held (p < 0: none)
+            held = jnp.where(p >= 0, t_p, 0.0) * A.rmv(unit(jnp.maximum(p, 0), sign_p))
+            x, y = solve(-qp_s.q - held, b)
             Ax = A.mv(x)
             tol_p = s.eps_polish * (1.0 + _inf_norm(Ax))
             tol_d = s.eps_polish * (1.0 + _inf_norm(y))
-            wrong = ~eq & (((active > 0) & (y < -tol_d)) | ((active < 0) & (y > tol_d)))
-            over, under = Ax - qp_s.u, qp_s.l - Ax
-            violation = jnp.where(active == 0, jnp.maximum(over, under), 0.0)
+            u = jnp.where(active != 0, active * y, 0.0)  # S's multipliers, >= 0 when right
+            wrong = ~eq & (active != 0) & (u < -tol_d)
+            violation = jnp.where(active == 0, jnp.maximum(Ax - qp_s.u, qp_s.l - Ax), 0.0)
             worst = jnp.argmax(violation)
-            violated = violation[worst] > tol_p
-            finite = jnp.all(jnp.isfinite(x)) & jnp.all(jnp.isfinite(y))
-            ok = ~jnp.any(wrong) & ~violated & finite
-            added = active.at[worst].set(jnp.where(over[worst] > 0, 1, -1))
-            mended = jnp.where(jnp.any(wrong), jnp.where(wrong, 0, active), added)
+            ok = ((p < 0) & ~jnp.any(wrong) & (violation[worst] <= tol_p)
+                  & jnp.all(jnp.isfinite(x)) & jnp.all(jnp.isfinite(y)))
+            # no row being added and some of the wrong sign: drop them; else add p (chosen now or before)
+            drop_wrong = (p < 0) & jnp.any(wrong)
+            new_p = jnp.where(p >= 0, p, worst)
+            new_sign = jnp.where(p >= 0, sign_p, jnp.where(Ax[worst] > qp_s.u[worst], 1, -1))
+            # the step along p's multiplier t: x + t dx, S's multipliers u + t du
+            n_p = A.rmv(unit(new_p, new_sign))
+            dx, dy = solve(-n_p, jnp.zeros(m, dt))
+            du = jnp.where(active != 0, active * dy, 0.0)
+            slope = n_p @ dx  # d g_p / dt = -dx' P dx <= 0
+            g_p = new_sign * (Ax[new_p] - jnp.where(new_sign > 0, qp_s.u[new_p], qp_s.l[new_p]))
+            t_full = jnp.where(slope < 0, g_p / -jnp.where(slope < 0, slope, -1.0), jnp.inf)
+            blocking = ~eq & (active != 0) & (du < 0)
+            ratios = jnp.where(blocking, jnp.maximum(u, 0.0) / -jnp.where(blocking, du, -1.0), jnp.inf)
+            j = jnp.argmin(ratios)
+            t_drop = ratios[j]
+            add = t_full <= t_drop
+            stuck = ~drop_wrong & ~ok & ~jnp.isfinite(t_full) & ~jnp.isfinite(t_drop)  # no step helps: infeasible
+            keep_p = ok | drop_wrong
+            nxt_active = jnp.where(ok, active, jnp.where(drop_wrong, jnp.where(wrong, 0, active),
+                                                         jnp.where(add, active.at[new_p].set(new_sign),
+                                                                   active.at[j].set(0))))
+            nxt_p = jnp.where(keep_p, p, jnp.where(add, -1, new_p))
+            nxt_sign = jnp.where(keep_p, sign_p, new_sign)
+            nxt_t = jnp.where(keep_p, t_p, jnp.where(p >= 0, t_p, 0.0) + jnp.where(add, t_full, t_drop))
             # z on the active bounds exactly: the active set _unscale reads (and differentiates) is this one
             z = jnp.where(active > 0, qp_s.u, jnp.where(active < 0, qp_s.l, jnp.clip(Ax, qp_s.l, qp_s.u)))
-            return (x, z, y), ok, mended
+            return nxt_active, nxt_p, nxt_sign, nxt_t, (x, z, y), ok, ok | stuck, k + 1
 
-        def step(c):
-            active, _, _, k = c
-            sol, ok, nxt = candidate(active)
-            return jnp.where(ok, active, nxt), sol, ok, k + 1
-
+        # a problem stopped at max_iter is polished too: the exact KKT point, if the
+        # passes find one, is its solution (SOLVED); infeasible ones have none
+        tried = (state.status == Status.SOLVED) | (state.status == Status.MAX_ITER)
         at_u, at_l = state.z >= qp_s.u, state.z <= qp_s.l
         active = jnp.where(eq | at_u, 1, jnp.where(at_l, -1, 0)).astype(jnp.int32)
-        first = (active, (state.x, state.z, state.y), jnp.asarray(False), jnp.zeros((), jnp.int32))
-        _, (x, z, y), found, _ = jax.lax.while_loop(
-            lambda c: ~c[2] & (c[3] <= self.polish_passes) & (state.status == Status.SOLVED), step, first)
-        keep = found & (state.status == Status.SOLVED)
+        first = (active, jnp.asarray(-1), jnp.asarray(1, jnp.int32), jnp.zeros((), dt), (state.x, state.z, state.y),
+                 jnp.asarray(False), jnp.asarray(False), jnp.zeros((), jnp.int32))
+        last = jax.lax.while_loop(lambda c: ~c[6] & (c[7] <= self.polish_passes) & tried, step, first)
+        (x, z, y), found = last[4], last[5]
         prim, dual, _, _ = _residuals(qp_s, sc, x, z, y)
+        keep = found & tried
         pick = lambda new, old: jnp.where(keep, new, old)  # noqa: E731
         return state._replace(x=pick(x, state.x), z=pick(z, state.z), y=pick(y, state.y),
                               prim_res=pick(prim, state.prim_res), dual_res=pick(dual, state.dual_res),
-                              polished=keep)
+                              status=jnp.where(keep, Status.SOLVED, state.status).astype(jnp.int32), polished=keep)
 
     def _solve(self, qp: QP, s: ADMMSettings, init: QPSolution | None) -> QPSolution:
         qp_s, sc = self.scale(qp, s)
@@ -532,21 +568,22 @@ def active_set_optimality(x, y, qp: QP, active) -> tuple[jax.Array, jax.Array]:
     return qp.P @ x + qp.q + A.rmv(a * y), a * (A.mv(x) - b)
 
 
-def _kkt_transpose_solve(qp: QP, active, rx, ry, delta=1e-8, refine=8):
-    """Solve K [wx; wy] = [rx; ry] for the (symmetric) active-set KKT matrix
-    K = [[P, A_a'], [A_a, 0]] with identity rows for inactive duals.
+def _kkt_solver(qp: QP, active, delta=1e-8, refine=8):
+    """A solve of K [wx; wy] = [rx; ry] for the (symmetric) active-set KKT
+    matrix K = [[P, A_a'], [A_a, 0]] with identity rows for inactive duals,
+    factored once.
 
     Regularised quasi-definite form [[P + dI, A_a'], [A_a, -dI]] reduced to
     the n x n Schur system P + dI + A_a'A_a / d (Cholesky), then iterative
     refinement against the exact K, as OSQP's solution polishing does.
     """
     active = active != 0
-    a = active.astype(rx.dtype)
     A = as_operator(qp.A)
-    n = rx.shape[0]
-    scale = 1.0 + _inf_norm(qp.P) + _inf_norm(A.abs_max(jnp.ones_like(ry), jnp.ones_like(rx))[0]) ** 2
+    a = active.astype(qp.q.dtype)
+    n = qp.q.shape[0]
+    scale = 1.0 + _inf_norm(qp.P) + _inf_norm(A.abs_max(jnp.ones_like(qp.l), jnp.ones_like(qp.q))[0]) ** 2
     d = delta * scale
-    M = qp.P + d * jnp.eye(n, dtype=rx.dtype) + A.gram(a / d)
+    M = qp.P + d * jnp.eye(n, dtype=qp.q.dtype) + A.gram(a / d)
     L = cho_factor(M, lower=True)[0]
 
     def reg_solve(bx, by):
@@ -557,15 +594,23 @@ def _kkt_transpose_solve(qp: QP, active, rx, ry, delta=1e-8, refine=8):
     def exact_mul(wx, wy):
         return qp.P @ wx + A.rmv(a * wy), jnp.where(active, A.mv(wx), wy)
 
-    ry = jnp.where(active, ry, 0.0)
-    wx, wy = reg_solve(rx, ry)
+    def solve(rx, ry):
+        ry = jnp.where(active, ry, 0.0)
+        w = reg_solve(rx, ry)
 
-    def body(_, w):
-        kx, ky = exact_mul(*w)
-        cx, cy = reg_solve(rx - kx, ry - ky)
-        return w[0] + cx, w[1] + cy
+        def body(_, w):
+            kx, ky = exact_mul(*w)
+            cx, cy = reg_solve(rx - kx, ry - ky)
+            return w[0] + cx, w[1] + cy
 
-    return jax.lax.fori_loop(0, refine, body, (wx, wy))
+        return jax.lax.fori_loop(0, refine, body, w)
+
+    return solve
+
+
+def _kkt_transpose_solve(qp: QP, active, rx, ry, delta=1e-8, refine=8):
+    """:func:`_kkt_solver` for one right-hand side."""
+    return _kkt_solver(qp, active, delta, refine)(rx, ry)
 
 
 @functools.partial(jax.custom_vjp, nondiff_argnums=(0,))
