@@ -99,6 +99,9 @@ def test_polishing_reaches_the_exact_solution_from_a_loose_tolerance(kind):
     a, b = _run(bad, capped), _run_polished(bad, capped)
     assert int(b.status) == int(a.status) and not bool(b.polished)
     assert np.array_equal(np.asarray(a.x), np.asarray(b.x))
+    # max_iter 0 asks for no work: not polished either (the planner's QPs of an unreachable motion)
+    none = _run_polished(_jnp(qp), capped._replace(max_iter=0))
+    assert int(none.status) == Status.MAX_ITER and not bool(none.polished)
 
 
 _run_polished_from = jax.jit(lambda qp, s, init: ADMM(polish=True).run(qp, s, init))

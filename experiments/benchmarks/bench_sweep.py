@@ -17,8 +17,8 @@
 
 ``--methods`` plans only these of the config's methods (each method's
 refinement is its own, so one method's frontier is measured alone).
-The refined run sets ``refine.continuation: true`` (a sweep's default is
-false); ``--no-continuation`` starts every refined gait cold: run it into
+The refined run sets ``refine.continuation: true`` (a sweep's default);
+``--no-continuation`` starts every refined gait cold: run it into
 another ``--out`` to measure what continuation saves
 (the report gives per method the Algorithm 1 iterations of the gaits planned,
 those started from a neighbour apart); ``--compare OTHER_OUT`` then compares

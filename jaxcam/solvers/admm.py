@@ -76,7 +76,7 @@ class ADMMSettings(NamedTuple):
     eps_rel: float = 1e-5
     eps_pinf: float = 1e-6  # primal infeasibility certificate tolerance
     eps_dinf: float = 1e-6  # dual infeasibility certificate tolerance
-    max_iter: int = 4000
+    max_iter: int = 4000  # 0: no work wanted (one check after check_every steps, MAX_ITER, never polished)
     rho_eq_scale: float = 1e3
     rho_min: float = 1e-6  # rho on free rows (l = -inf, u = +inf)
     adaptive_rho_tolerance: float = 5.0  # refactor when rho moves by this factor
@@ -467,8 +467,10 @@ class ADMM:
             return nxt_active, nxt_p, nxt_sign, nxt_t, (x, z, y), ok, ok | stuck, k + 1
 
         # a problem stopped at max_iter is polished too: the exact KKT point, if the
-        # passes find one, is its solution (SOLVED); infeasible ones have none
-        tried = (state.status == Status.SOLVED) | (state.status == Status.MAX_ITER)
+        # passes find one, is its solution (SOLVED); infeasible ones have none.
+        # One given max_iter 0 is one the caller wants no work on (the planner's
+        # QPs of an unreachable motion): it is not polished either
+        tried = (state.status == Status.SOLVED) | ((state.status == Status.MAX_ITER) & (s.max_iter > 0))
         at_u, at_l = state.z >= qp_s.u, state.z <= qp_s.l
         active = jnp.where(eq | at_u, 1, jnp.where(at_l, -1, 0)).astype(jnp.int32)
         first = (active, jnp.asarray(-1), jnp.asarray(1, jnp.int32), jnp.zeros((), dt), (state.x, state.z, state.y),
