@@ -63,7 +63,7 @@ def test_loose_tolerance_is_measured_not_assumed():
     assert errs[2] < 1e-4
 
 
-_run_polished = jax.jit(lambda qp, s: ADMM(polish=True).run(qp, s))
+_run_polished = jax.jit(lambda qp, s, init=None: ADMM(polish=True).run(qp, s, init))
 
 
 @pytest.mark.parametrize("kind", ["well", "bad"])
@@ -104,9 +104,6 @@ def test_polishing_reaches_the_exact_solution_from_a_loose_tolerance(kind):
     assert int(none.status) == Status.MAX_ITER and not bool(none.polished)
 
 
-_run_polished_from = jax.jit(lambda qp, s, init: ADMM(polish=True).run(qp, s, init))
-
-
 @pytest.mark.parametrize("kind", ["well", "bad"])
 def test_polished_solution_does_not_depend_on_the_warm_start(kind):
     """A strictly convex QP has one solution; polished, ADMM returns it from any
@@ -126,7 +123,7 @@ def test_polished_solution_does_not_depend_on_the_warm_start(kind):
     raw = []
     for init in (near, noise):
         raw.append(np.asarray(_run(_jnp(qp), s, init).x))
-        pol = _run_polished_from(_jnp(qp), s, init)
+        pol = _run_polished(_jnp(qp), s, init)
         assert int(pol.status) == Status.SOLVED and bool(pol.polished)
         assert np.max(np.abs(np.asarray(pol.x) - np.asarray(cold.x))) <= 1e-12
     assert bool(cold.polished) and np.max(np.abs(np.asarray(cold.x) - x_ref)) <= 1e-6

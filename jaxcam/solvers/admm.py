@@ -610,11 +610,6 @@ def _kkt_solver(qp: QP, active, delta=1e-8, refine=8):
     return solve
 
 
-def _kkt_transpose_solve(qp: QP, active, rx, ry, delta=1e-8, refine=8):
-    """:func:`_kkt_solver` for one right-hand side."""
-    return _kkt_solver(qp, active, delta, refine)(rx, ry)
-
-
 @functools.partial(jax.custom_vjp, nondiff_argnums=(0,))
 def _implicit_core(solver: ADMM, qp: QP, s: ADMMSettings, init) -> QPSolution:
     return solver._solve(qp, s, init)
@@ -633,7 +628,7 @@ def _implicit_bwd(solver, res, g):
     gx = g.x + qp.A.rmv(g.z)
     gy = g.y
     # w = K^{-1} [gx; gy];  qp_bar = -w' dF/dqp  (implicit function theorem)
-    wx, wy = _kkt_transpose_solve(qp, active, gx, gy)
+    wx, wy = _kkt_solver(qp, active)(gx, gy)
     _, vjp = jax.vjp(lambda p: active_set_optimality(sol.x, sol.y, p, active), qp)
     (qp_bar,) = vjp((-wx, -wy))
     # z = A x also depends on A directly
