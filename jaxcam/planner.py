@@ -15,6 +15,7 @@ CoM (3), base angular (3), left sole linear (3) and angular (3), right sole
 
 from __future__ import annotations
 
+import functools
 from typing import NamedTuple
 
 import jax
@@ -120,8 +121,11 @@ def swing_phases(p: gait.GaitParams, st: gait.GaitStructure) -> tuple[jax.Array,
     return starts, np.array([st.swing_side(k) == "right" for k in range(1, st.n_steps + 1)])
 
 
+@functools.partial(jax.jit, static_argnames=("st", "n_sw"))
 def default_swing_waypoints(p: gait.GaitParams, st: gait.GaitStructure, n_sw: int = 5) -> jax.Array:
-    """(n_steps, 3 n_sw, 6) Section III swing waypoints: step k moves F_{k-2} to F_k."""
+    """(n_steps, 3 n_sw, 6) Section III swing waypoints: step k moves F_{k-2} to F_k.
+    Jitted: a planner calls it in several places (the cold start, the QP's
+    default swing, continuation's shift), and JAX traces it once for all."""
     fs = gait.footsteps(p, st)
     return jnp.stack([
         swing.initial_waypoints(fs.pos[k - 1], fs.pos[k + 1], fs.yaw[k - 1], fs.yaw[k + 1], p.swing_height, p.t_ss, n_sw)

@@ -224,11 +224,12 @@ def plan_within_limits(model: PlannerModel, p: gait.GaitParams, st: gait.GaitStr
                               limit_scale=scale, start=start)
         return cp, dense_motion(model, p, st, cp, times_of(p, cp))
 
+    planned = jax.jit(vm(plan_dense))  # traced once: for the loop's initial shapes and in its body
     start = vm(lambda p: planner.PlanStart.cold(model, p, st, midpoints=midpoints))(p) if start is None else start
     n_leg = model.leg_dofs.shape[0] // 2
     ones = jnp.ones(start.delta_e_xy.shape[:-2] + (st.n_steps, 2, n_leg), start.W.dtype)
     if method not in ("swing", "cam"):  # no swing QP: nothing to hold
-        return vm(plan_dense)(p, ones, start)
+        return planned(p, ones, start)
 
     def pick(take, a, b):
         return jax.tree_util.tree_map(lambda x, y: jnp.where(take.reshape(take.shape + (1,) * (x.ndim - take.ndim)),
@@ -236,7 +237,7 @@ def plan_within_limits(model: PlannerModel, p: gait.GaitParams, st: gait.GaitStr
 
     def body(c):
         r, start, scale, cp, m, need, its = c
-        cp_n, m_n = vm(plan_dense)(p, scale, start)
+        cp_n, m_n = planned(p, scale, start)
         cp, m = pick(need, (cp_n, m_n), (cp, m))
         its = its + jnp.where(need, cp_n.iterations, 0)
         over = vm(lambda p, m: limit_overshoot(model, p, st, m, s))(p, m)
@@ -246,7 +247,7 @@ def plan_within_limits(model: PlannerModel, p: gait.GaitParams, st: gait.GaitStr
         scale = jnp.where(bad, scale * LIMIT_SAFETY / jnp.where(bad, over, 1.0), scale)
         return r + 1, planner.PlanStart.of(cp), scale, cp, m, need, its
 
-    shapes = jax.eval_shape(vm(plan_dense), p, ones, start)
+    shapes = jax.eval_shape(planned, p, ones, start)
     cp0, m0 = jax.tree_util.tree_map(lambda a: jnp.zeros(a.shape, a.dtype), shapes)
     need0 = jnp.ones(ones.shape[:-3], bool)
     c0 = (0, start, ones, cp0, m0, need0, jnp.zeros(ones.shape[:-3], jnp.int32))

@@ -65,15 +65,22 @@ class FixedPointIteration:
     def _dist(self, a, b):
         return _tree_inf_norm(a, b) if self.distance is None else self.distance(a, b)
 
-    def _aux_zeros(self, x0, theta):
-        shapes = jax.eval_shape(self.fun, x0, theta)[1]
+    def _aux_zeros(self, fun, x0, theta):
+        """Zeros shaped as fun's aux. ``fun`` is the jitted map the loop calls too:
+        its trace here is the loop's (JAX keeps it), so the map is traced once."""
+        shapes = jax.eval_shape(fun, x0, theta)[1]
         return jax.tree_util.tree_map(lambda s: jnp.zeros(s.shape, s.dtype), shapes)
 
     def _loop(self, x0, theta, tol):
         """while_loop version (forward only)."""
+        fun = jax.jit(self.fun)
         n = max(self.max_iter, 1)
         hist0 = jnp.full((n,), jnp.nan)
         xs0 = jax.tree_util.tree_map(lambda a: jnp.broadcast_to(a, (n,) + jnp.shape(a)), x0) if self.keep_history else ()
+        aux0 = self._aux_zeros(fun, x0, theta)
+        if self.max_iter == 0:  # nothing to iterate: no loop to compile
+            return FixedPointResult(x0, aux0, jnp.zeros((), jnp.int32), jnp.asarray(False), hist0[:0],
+                                    jax.tree_util.tree_map(lambda h: h[:0], xs0) if self.keep_history else None)
 
         def cond(c):
             _, _, it, done, _, _ = c
@@ -81,7 +88,7 @@ class FixedPointIteration:
 
         def body(c):
             x, _, it, _, hist, xs = c
-            x_new, aux = self.fun(x, theta)
+            x_new, aux = fun(x, theta)
             d = self._dist(x_new, x)
             if self.keep_history:
                 later = jnp.arange(n) >= it  # this and the later rows: frozen at the last iterate
@@ -93,7 +100,7 @@ class FixedPointIteration:
                 xs = jax.tree_util.tree_map(put, xs, x_new)
             return x_new, aux, it + 1, d <= tol, hist.at[it].set(d), xs
 
-        init = (x0, self._aux_zeros(x0, theta), jnp.zeros((), jnp.int32), jnp.asarray(False), hist0, xs0)
+        init = (x0, aux0, jnp.zeros((), jnp.int32), jnp.asarray(False), hist0, xs0)
         x, aux, it, done, hist, xs = jax.lax.while_loop(cond, body, init)
         history = jax.tree_util.tree_map(lambda h: h[: self.max_iter], xs) if self.keep_history else None
         return FixedPointResult(x, aux, it, done, hist[: self.max_iter], history)
@@ -101,16 +108,18 @@ class FixedPointIteration:
     def _scan(self, x0, theta, tol):
         """Masked lax.scan over max_iter steps (reverse-differentiable)."""
 
+        fun = jax.jit(self.fun)
+
         def step(c, k):
             x, aux, it, done = c
-            x_new, aux_new = self.fun(x, theta)
+            x_new, aux_new = fun(x, theta)
             d = self._dist(x_new, x)
             keep = lambda new, old: jax.tree_util.tree_map(lambda a, b: jnp.where(done, b, a), new, old)  # noqa: E731
             x_out = keep(x_new, x)
             aux_out = keep(aux_new, aux)
             return (x_out, aux_out, jnp.where(done, it, it + 1), done | (d <= tol)), jnp.where(done, jnp.nan, d)
 
-        init = (x0, self._aux_zeros(x0, theta), jnp.zeros((), jnp.int32), jnp.asarray(False))
+        init = (x0, self._aux_zeros(fun, x0, theta), jnp.zeros((), jnp.int32), jnp.asarray(False))
         (x, aux, it, done), hist = jax.lax.scan(step, init, jnp.arange(self.max_iter))
         return FixedPointResult(x, aux, it, done, hist, None)
 
