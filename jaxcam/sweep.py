@@ -372,16 +372,17 @@ def chunk_fn(robot_name: str, gait_file: str, method: str, cfg: SweepConfig):
     are the next level's starts (:func:`continued_starts`; the baseline has
     no loop and ignores them). Limits, tolerances and the margin are traced
     arguments, so one compile serves every sweep with the same robot, gait
-    structure, method and static sizes in this process."""
+    structure, method and static sizes in this process, and the stored
+    executable every later process (the key names the gait's structure, not
+    its file: the gait's numbers are arguments)."""
     from jaxcam.robot import resolve_config_path
 
-    key = (robot_name, resolve_config_path(robot_name).read_text(), str(Path(gait_file).resolve()),
-           Path(gait_file).read_text(), method, cfg.max_iter, cfg.per_interval)
+    st, _, _ = gait.load_gait(gait_file)
+    key = (robot_name, resolve_config_path(robot_name).read_text(), repr(st), method, cfg.max_iter, cfg.per_interval)
     if key not in _COMPILED:
         from jaxcam.robot import load_robot
 
         robot = load_robot(robot_name)
-        st, _, _ = gait.load_gait(gait_file)
         model = planner.planner_model(robot, structured=False)  # chunks of ~16: latency-bound (README)
         half = sole_half_sizes(robot)
 

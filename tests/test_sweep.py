@@ -34,6 +34,15 @@ def test_resumed_sweep_gives_the_same_table(straight):
     other = load_sweep(_write(tmp, "other", cop_margin=0.02))
     with pytest.raises(SweepConfigError, match="different sweep"):
         run_sweep(other, out, resume=True, progress=False)
+    # the same gait structure from another file (another folder, another text) is the
+    # same executable: the fixture's, not a compile (a stored one is keyed alike)
+    moved = tmp / "moved"
+    moved.mkdir()
+    moved_cfg = _write(moved, "moved")
+    gait_file = moved / "tiny_gait.yaml"
+    gait_file.write_text("# the tiny gait, moved\n" + gait_file.read_text())
+    again = run_sweep(load_sweep(moved_cfg), moved / "out", progress=False, max_chunks=1)
+    assert again["compile_seconds"] == 0.0
 
 
 @pytest.mark.slow  # ~50 s: two processes start and compile (the pinning itself: tests/test_workers.py)
