@@ -365,7 +365,7 @@ def verdict(model: planner.PlannerModel, p: gait.GaitParams, st: gait.GaitStruct
 _COMPILED: dict = {}
 
 
-def chunk_fn(robot_name: str, gait_file: str, method: str, cfg: SweepConfig):
+def chunk_fn(robot_name: str, st: gait.GaitStructure, method: str, cfg: SweepConfig):
     """The jitted, vmapped evaluator of one chunk for ``method``:
     ``fn(params_batch, settings, cop_margin, neighbour, has_neighbour) ->
     (verdicts, final states)``; the states (:meth:`PlanStart.relative` form)
@@ -377,7 +377,6 @@ def chunk_fn(robot_name: str, gait_file: str, method: str, cfg: SweepConfig):
     its file: the gait's numbers are arguments)."""
     from jaxcam.robot import resolve_config_path
 
-    st, _, _ = gait.load_gait(gait_file)
     key = (robot_name, resolve_config_path(robot_name).read_text(), repr(st), method, cfg.max_iter, cfg.per_interval)
     if key not in _COMPILED:
         from jaxcam.robot import load_robot
@@ -489,7 +488,7 @@ def _method_executable(cfg: SweepConfig, inputs, method: str):
     st, base, settings, margin = inputs
     pb0 = gait_batch(st, base, [cfg.rows[0]] * cfg.chunk)
     args = (pb0, settings, margin, _start_template(st, pb0), np.zeros(cfg.chunk, bool))
-    return _executable(*chunk_fn(cfg.robot, cfg.gait, method, cfg), args)
+    return _executable(*chunk_fn(cfg.robot, st, method, cfg), args)
 
 
 STATE_FIELDS = ("delta_e_xy", "W", "qp_x", "qp_z", "qp_y")
