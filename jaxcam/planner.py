@@ -269,31 +269,43 @@ def joint_jerk(qdd, qdd_prev, dt) -> jax.Array:
 
 
 def dynamics_along(model: PlannerModel, p: gait.GaitParams, st: gait.GaitStructure, W: jax.Array, X, Xd, Xdd,
-                   t: jax.Array, q_init: jax.Array, keep=lambda wd: wd):
+                   t: jax.Array, q_init: jax.Array, keep=lambda wd: wd, alive: jax.Array | bool | None = None):
     """computeIKwithCMM along the samples t (time order; CoM X, Xd, Xdd there),
     a scan: each IK warm-started from the previous sample's configuration
     advanced by its rates and the jerk of the last two samples
     (:func:`predict_configuration`, :func:`joint_jerk`: 1.25 IK iterations a
     sample on the paper's timing case against 1.87 without the jerk), the first from
-    q_init at rest. Returns ``keep(wd)`` of every sample, stacked."""
+    q_init at rest. Returns ``keep(wd)`` of every sample, stacked.
+
+    ``alive`` (traced bool; None: never): give up at the first sample whose
+    IK fails, or at once where ``alive`` is False. The later samples get no
+    IK iterations (their q is the warm start, ``ik_converged`` False): a
+    motion with one unreachable sample is unreachable whatever the rest is,
+    and under ``vmap`` its IK loops would otherwise run every later sample
+    to the cap for the whole batch."""
+    cap = ik.IKSettings().max_iter
+
     def step(carry, i):
-        q_prev, qd_prev, qdd_prev, t_prev, jerk = carry
+        q_prev, qd_prev, qdd_prev, t_prev, jerk, ok = carry
         tp = task_point(model, p, st, W, X[i], Xd[i], Xdd[i], t[i])
         q0 = predict_configuration(model, q_prev, qd_prev, qdd_prev, t[i] - t_prev, jerk)
-        wd = compute_ik_with_cmm(model, tp, q0)
-        return (wd.q, wd.qd, wd.qdd, t[i], joint_jerk(wd.qdd, qdd_prev, t[i] - t_prev)), keep(wd)
+        s = None if alive is None else ik.IKSettings(max_iter=jnp.where(ok, cap, 0))
+        wd = compute_ik_with_cmm(model, tp, q0, s)
+        ok = ok if alive is None else ok & wd.ik_converged
+        return (wd.q, wd.qd, wd.qdd, t[i], joint_jerk(wd.qdd, qdd_prev, t[i] - t_prev), ok), keep(wd)
 
     zero = jnp.zeros(model.tree.nv, X.dtype)
-    return jax.lax.scan(step, (q_init, zero, zero, t[0], zero), jnp.arange(t.shape[0]))[1]
+    ok0 = jnp.asarray(True if alive is None else alive)
+    return jax.lax.scan(step, (q_init, zero, zero, t[0], zero, ok0), jnp.arange(t.shape[0]))[1]
 
 
 def waypoint_dynamics(model: PlannerModel, p: gait.GaitParams, st: gait.GaitStructure, plan: dcm.DCMPlan,
-                      W: jax.Array, q_init: jax.Array | None = None) -> WaypointDynamics:
+                      W: jax.Array, q_init: jax.Array | None = None, alive=None) -> WaypointDynamics:
     """Lines 12-14 of Algorithm 1: computeIKwithCMM at all n_w waypoints, each
     IK warm-started from the previous waypoint's solution and rates (a scan,
-    :func:`dynamics_along`)."""
+    :func:`dynamics_along`, which also says what ``alive`` does)."""
     q_init = model.q_nominal if q_init is None else q_init
-    return dynamics_along(model, p, st, W, plan.X, plan.Xd, plan.Xdd, plan.t, q_init)
+    return dynamics_along(model, p, st, W, plan.X, plan.Xd, plan.Xdd, plan.t, q_init, alive=alive)
 
 
 def midpoint_order(st: gait.GaitStructure) -> tuple[np.ndarray, np.ndarray]:
@@ -320,12 +332,14 @@ def dynamics_samples(st: gait.GaitStructure, plan: dcm.DCMPlan):
 
 
 def waypoint_and_midpoint_dynamics(model: PlannerModel, p: gait.GaitParams, st: gait.GaitStructure,
-                                   plan: dcm.DCMPlan, W: jax.Array) -> tuple[WaypointDynamics, WaypointDynamics]:
+                                   plan: dcm.DCMPlan, W: jax.Array,
+                                   alive=None) -> tuple[WaypointDynamics, WaypointDynamics]:
     """:func:`waypoint_dynamics` plus computeIKwithCMM at the midpoints of the
     single-support intervals (the swing QP's extra constraint samples, CoM from
     the closed form), all in one time-ordered scan of warm-started IK solves.
     Returns (at the n_w waypoints, at the (n_steps, n_ss) midpoints)."""
-    return split_samples(st, dynamics_along(model, p, st, W, *dynamics_samples(st, plan), model.q_nominal))
+    return split_samples(st, dynamics_along(model, p, st, W, *dynamics_samples(st, plan), model.q_nominal,
+                                            alive=alive))
 
 
 def split_samples(st: gait.GaitStructure, out):
@@ -532,7 +546,8 @@ def _interior(W: jax.Array) -> jax.Array:
 def plan_cam(model: PlannerModel, p: gait.GaitParams, st: gait.GaitStructure, method: str = "cam",
              settings: PlannerSettings | None = None, max_iter: int = 5, n_sw: int = 5,
              cam_ref: jax.Array | None = None, cam_rate_ref: jax.Array | None = None,
-             midpoints: bool = True, limit_scale: jax.Array | None = None, start: PlanStart | None = None) -> CAMPlan:
+             midpoints: bool = True, limit_scale: jax.Array | None = None, start: PlanStart | None = None,
+             give_up: bool = False, active: jax.Array | None = None) -> CAMPlan:
     """Algorithm 1 (lines 8-21) for one gait; ``method`` in METHODS (static).
 
     ``midpoints`` (static): the swing QP's joint and Cartesian limits at the
@@ -545,7 +560,16 @@ def plan_cam(model: PlannerModel, p: gait.GaitParams, st: gait.GaitStructure, me
     velocity (row 0) and acceleration (row 1) bounds, default ones;
     ``start``: where the loop starts (:class:`PlanStart`; default
     ``PlanStart.cold``, iteration 0; a converged plan's is a warm start, the
-    fixed point is the same to the tolerance)."""
+    fixed point is the same to the tolerance). ``give_up`` (static): the final
+    plan's IK stops at its first unreachable waypoint (:func:`dynamics_along`'s
+    ``alive``; the sweep's: the plan is unreachable whatever the rest is); the
+    iterations' IK always does, an iteration that fails is discarded.
+    ``active`` (traced bool, default True): False plans nothing (no iteration,
+    no IK or QP iteration; the result is meaningless): a member of a vmapped
+    batch whose plan the caller discards, so that it holds no one's loops
+    (:func:`jaxcam.validate.plan_within_limits`' later rounds). Under ``vmap``
+    the members that have converged are told the same inside the loop
+    (:class:`FixedPointIteration`'s ``pass_active``)."""
     if method not in METHODS:
         raise ValueError(f"method = {method!r}: allowed {', '.join(METHODS)}")
     s = PlannerSettings() if settings is None else settings
@@ -559,16 +583,19 @@ def plan_cam(model: PlannerModel, p: gait.GaitParams, st: gait.GaitStructure, me
     n_leg = model.leg_dofs.shape[0] // 2
     scale = jnp.ones((st.n_steps, 2, n_leg)) if limit_scale is None else limit_scale
 
-    def T(x, theta):
+    def T(x, theta, on):
         delta, W, warm = x
         plan = dcm.plan_dcm(p, st, delta)  # line 10 (and 20 for the previous offsets)
-        if use_swing:  # lines 11-14
+        # lines 11-14. An iteration whose IK fails somewhere is discarded (below), so its
+        # scan gives up at the first failure (alive), and an iteration whose result is
+        # discarded anyway (on False: a converged member of a batch) solves nothing
+        if use_swing:
             if midpoints:
-                dyn, mid = waypoint_and_midpoint_dynamics(model, p, st, plan, W)
-                reached = jnp.all(dyn.ik_converged) & jnp.all(mid.ik_converged)
+                dyn, mid = waypoint_and_midpoint_dynamics(model, p, st, plan, W, alive=on)
+                reached = jnp.all(dyn.ik_converged) & jnp.all(mid.ik_converged) & on
             else:
-                dyn, mid = waypoint_dynamics(model, p, st, plan, W), None
-                reached = jnp.all(dyn.ik_converged)
+                dyn, mid = waypoint_dynamics(model, p, st, plan, W, alive=on), None
+                reached = jnp.all(dyn.ik_converged) & on
             # lines 15-18; each QP warm-started from its solution of the previous iteration.
             # A motion the IK cannot reach gives the QPs no model to solve: they get no
             # iterations, so an unreachable gait in a batch holds no one's loop.
@@ -576,8 +603,8 @@ def plan_cam(model: PlannerModel, p: gait.GaitParams, st: gait.GaitStructure, me
             res, cam_rate = _swing_update(model, p, st, plan, dyn, mid, W, W0, s_k, cam_ref, cam_rate_ref, warm, scale)
             W_new, status, its, warm = res.W, res.qp.status, res.qp.iterations, res.qp
         else:
-            dyn = waypoint_dynamics(model, p, st, plan, W)  # lines 11-14
-            reached = jnp.all(dyn.ik_converged)
+            dyn = waypoint_dynamics(model, p, st, plan, W, alive=on)
+            reached = jnp.all(dyn.ik_converged) & on
             cam_rate, W_new = dyn.cam_rate, W
             status = its = jnp.zeros(st.n_steps, jnp.int32)
         delta_new = offsets_from_cam_rate(plan, cam_rate, model.mass) if use_offsets else delta  # line 19
@@ -591,12 +618,13 @@ def plan_cam(model: PlannerModel, p: gait.GaitParams, st: gait.GaitStructure, me
             return jnp.max(jnp.abs(a[0] - b[0]))
         return jnp.max(jnp.abs(a[1] - b[1]))
 
-    fp = FixedPointIteration(T, max_iter=n_iter, distance=distance, keep_history=True)
+    fp = FixedPointIteration(T, max_iter=n_iter, distance=distance, keep_history=True, pass_active=True)
     start = PlanStart.cold(model, p, st, n_sw, midpoints) if start is None else start
-    res = fp.run(tuple(start), None, s.tol)
+    res = fp.run(tuple(start), None, s.tol, active)
     delta, W, qp_last = res.x
     plan = dcm.plan_dcm(p, st, delta)
-    dyn = waypoint_dynamics(model, p, st, plan, W)
+    alive = None if not give_up and active is None else (True if active is None else active)
+    dyn = waypoint_dynamics(model, p, st, plan, W, alive=alive)
     cam_rate_model, status, its = res.aux
     if n_iter == 0:
         cam_rate_model = dyn.cam_rate

@@ -295,10 +295,12 @@ def plan_gaits(model: planner.PlannerModel, p: gait.GaitParams, st: gait.GaitStr
                start: planner.PlanStart | None = None):
     """Algorithm 1 for one gait (a chunk with ``batched``), the limits held at the
     ``per_interval`` dense samples (:func:`jaxcam.validate.plan_within_limits`),
-    from ``start`` (default cold): (plan, dense motion)."""
+    from ``start`` (default cold): (plan, dense motion). The dense IK of an
+    unreachable gait gives up (``give_up``): its reason is ``ik_unreachable``
+    whatever the rest of its motion is."""
     return validate.plan_within_limits(model, p, st, method, settings, max_iter,
                                        lambda p, cp: validate.interval_times(cp.plan.t, per_interval),
-                                       batched=batched, start=start)
+                                       batched=batched, start=start, give_up=True)
 
 
 def continued_starts(model: planner.PlannerModel, pb: gait.GaitParams, st: gait.GaitStructure,

@@ -61,19 +61,26 @@ def interval_times(t_w: jax.Array, per_interval: int) -> jax.Array:
 
 
 def dense_motion(model: PlannerModel, p: gait.GaitParams, st: gait.GaitStructure, cp: CAMPlan,
-                 times: jax.Array) -> DenseMotion:
-    """IK tracking of the planned task trajectory at ``times`` (a scan, warm starts)."""
-    return dense_motion_of(model, p, st, cp.plan, cp.W, cp.dyn.q[0], times)
+                 times: jax.Array, give_up: bool = False, active: jax.Array | None = None) -> DenseMotion:
+    """IK tracking of the planned task trajectory at ``times`` (a scan, warm starts).
+    ``give_up`` (static): a plan whose waypoints the IK did not reach gets no
+    dense IK, and the motion stops solving at its first unreachable sample
+    (:func:`jaxcam.planner.dynamics_along`'s ``alive``): either way the motion is
+    IK-unreachable, and the rest of it would hold a vmapped batch's IK loops
+    at their cap (the sweep's chunks). ``active`` False (with ``give_up``): no
+    IK at all (a batch member whose motion the caller discards)."""
+    alive = jnp.all(cp.dyn.ik_converged) & (True if active is None else active) if give_up else None
+    return dense_motion_of(model, p, st, cp.plan, cp.W, cp.dyn.q[0], times, alive)
 
 
 def dense_motion_of(model: PlannerModel, p: gait.GaitParams, st: gait.GaitStructure, plan: dcm.DCMPlan,
-                    W: jax.Array, q0: jax.Array, times: jax.Array) -> DenseMotion:
+                    W: jax.Array, q0: jax.Array, times: jax.Array, alive=None) -> DenseMotion:
     """:func:`dense_motion` for any DCM plan and swing waypoints (one iteration's)."""
     c = dcm.evaluate(plan, times)
 
     q, qd, qdd, cam, cam_rate, res, ok = dynamics_along(
         model, p, st, W, c.x, c.xd, c.xdd, times, q0,
-        keep=lambda wd: (wd.q, wd.qd, wd.qdd, wd.cam, wd.cam_rate, wd.ik_residual, wd.ik_converged))
+        keep=lambda wd: (wd.q, wd.qd, wd.qdd, wd.cam, wd.cam_rate, wd.ik_residual, wd.ik_converged), alive=alive)
     support = jnp.asarray(gait.support_of_segments(st))[dcm.segment_index(plan.t, times)]
     cop_ref = _interp(times, plan.t, plan.P)
     z0 = cop_ref[:, 2]
@@ -203,7 +210,7 @@ def limit_overshoot(model: PlannerModel, p: gait.GaitParams, st: gait.GaitStruct
 def plan_within_limits(model: PlannerModel, p: gait.GaitParams, st: gait.GaitStructure, method: str,
                        s: planner.PlannerSettings, max_iter: int, times_of, midpoints: bool = True,
                        batched: bool = False, rounds: int = 2,
-                       start: planner.PlanStart | None = None) -> tuple[CAMPlan, DenseMotion]:
+                       start: planner.PlanStart | None = None, give_up: bool = False) -> tuple[CAMPlan, DenseMotion]:
     """Algorithm 1 and its dense motion at ``times_of(p, cp)``, with the joint limits
     held at every dense sample, not only at the swing QP's.
 
@@ -216,20 +223,28 @@ def plan_within_limits(model: PlannerModel, p: gait.GaitParams, st: gait.GaitStr
     leading batch axis (the sweep's chunks), and a further round runs only
     when some member needs it. ``start``: where the first round starts
     (:class:`jaxcam.planner.PlanStart`, batched with ``p``; default the cold
-    start), the later rounds from the last round's plan."""
+    start), the later rounds from the last round's plan. ``give_up``: the final
+    plan's and the dense motion's IK stop at their first unreachable sample
+    (:func:`jaxcam.planner.plan_cam`, :func:`dense_motion`; the sweep's)."""
     vm = jax.vmap if batched else (lambda f: f)
 
-    def plan_dense(p, scale, start):
+    # batched with give_up (the sweep's chunks): a member that a round does not
+    # re-plan is inactive in it (plan_cam's ``active``), so it holds no one's loops
+    skip = batched and give_up
+
+    def plan_dense(p, scale, start, need):
+        on = need if skip else None
         cp = planner.plan_cam(model, p, st, method=method, settings=s, max_iter=max_iter, midpoints=midpoints,
-                              limit_scale=scale, start=start)
-        return cp, dense_motion(model, p, st, cp, times_of(p, cp))
+                              limit_scale=scale, start=start, give_up=give_up, active=on)
+        return cp, dense_motion(model, p, st, cp, times_of(p, cp), give_up, on)
 
     planned = jax.jit(vm(plan_dense))  # traced once: for the loop's initial shapes and in its body
     start = vm(lambda p: planner.PlanStart.cold(model, p, st, midpoints=midpoints))(p) if start is None else start
     n_leg = model.leg_dofs.shape[0] // 2
     ones = jnp.ones(start.delta_e_xy.shape[:-2] + (st.n_steps, 2, n_leg), start.W.dtype)
+    need0 = jnp.ones(ones.shape[:-3], bool)
     if method not in ("swing", "cam"):  # no swing QP: nothing to hold
-        return planned(p, ones, start)
+        return planned(p, ones, start, need0)
 
     def pick(take, a, b):
         return jax.tree_util.tree_map(lambda x, y: jnp.where(take.reshape(take.shape + (1,) * (x.ndim - take.ndim)),
@@ -237,7 +252,7 @@ def plan_within_limits(model: PlannerModel, p: gait.GaitParams, st: gait.GaitStr
 
     def body(c):
         r, start, scale, cp, m, need, its = c
-        cp_n, m_n = planned(p, scale, start)
+        cp_n, m_n = planned(p, scale, start, need)
         cp, m = pick(need, (cp_n, m_n), (cp, m))
         its = its + jnp.where(need, cp_n.iterations, 0)
         over = vm(lambda p, m: limit_overshoot(model, p, st, m, s))(p, m)
@@ -247,9 +262,8 @@ def plan_within_limits(model: PlannerModel, p: gait.GaitParams, st: gait.GaitStr
         scale = jnp.where(bad, scale * LIMIT_SAFETY / jnp.where(bad, over, 1.0), scale)
         return r + 1, planner.PlanStart.of(cp), scale, cp, m, need, its
 
-    shapes = jax.eval_shape(planned, p, ones, start)
+    shapes = jax.eval_shape(planned, p, ones, start, need0)
     cp0, m0 = jax.tree_util.tree_map(lambda a: jnp.zeros(a.shape, a.dtype), shapes)
-    need0 = jnp.ones(ones.shape[:-3], bool)
     c0 = (0, start, ones, cp0, m0, need0, jnp.zeros(ones.shape[:-3], jnp.int32))
     _, _, _, cp, m, _, its = jax.lax.while_loop(lambda c: jnp.any(c[5]), body, c0)
     return cp._replace(iterations=its), m

@@ -69,6 +69,31 @@ def test_vmap_equals_loop_with_per_element_counts():
     assert one._cache_size() == n0
 
 
+def test_inactive_steps_are_discarded_and_inactive_elements_do_nothing():
+    """pass_active: the map is told where its step will be discarded (a finished
+    element of a vmapped batch); a map that returns garbage there (NaN) gives
+    the same results as the unbatched runs. run(active=False): no iteration,
+    x0 back, not converged, beside active elements that run as alone."""
+    def fun(x, theta, active):
+        return jnp.where(active, 0.5 * jnp.cos(x) + theta, jnp.nan), ()
+
+    fp = FixedPointIteration(fun, max_iter=80, pass_active=True)
+    thetas = jnp.array([0.0, 0.5, 2.0, -1.0])
+    tols = jnp.array([1e-3, 1e-8, 1e-12, 1e-6])
+    active = jnp.array([True, False, True, True])
+    x0 = jnp.array([0.0, 0.7, 0.0, 0.0])
+    vm = jax.jit(jax.vmap(fp.run))(x0, thetas, tols, active)
+    one = jax.jit(fp.run)
+    for i in (0, 2, 3):
+        r = one(x0[i], thetas[i], tols[i])
+        np.testing.assert_array_equal(vm.x[i], r.x)
+        assert int(vm.iterations[i]) == int(r.iterations) and bool(vm.converged[i])
+    assert len({int(vm.iterations[i]) for i in (0, 2, 3)}) == 3  # the batch ran on past two of them
+    assert float(vm.x[1]) == 0.7 and int(vm.iterations[1]) == 0 and not bool(vm.converged[1])
+    with pytest.raises(ValueError, match="only with diff='none'"):
+        FixedPointIteration(fun, diff="unroll", pass_active=True).run(x0[0], thetas[0], 1e-6, jnp.asarray(True))
+
+
 @pytest.mark.parametrize("diff", ["unroll", "implicit"])
 def test_gradient_of_the_fixed_point(diff):
     fp = FixedPointIteration(_contraction, max_iter=80, diff=diff)

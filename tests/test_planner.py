@@ -107,6 +107,31 @@ def test_predicted_warm_start_changes_where_the_ik_starts_not_where_it_ends(plan
     assert float(np.mean(dyn.ik_iterations)) < float(np.mean(its)) - 0.5
 
 
+def test_dynamics_along_gives_up_at_the_first_unreachable_sample(plans):
+    """With ``alive``, the scan stops solving after the first sample whose IK fails
+    (a vmapped batch then waits on no unreachable member): the samples before it
+    are the same solves as without, the later ones get no iterations and are not
+    converged; ``alive`` False solves nothing. Where every sample is reachable it
+    is the plan's own motion."""
+    model, p, _, (cam, _) = plans
+    pl, i = cam.plan, 20
+
+    @jax.jit
+    def along(X, alive):
+        return planner.dynamics_along(model, p, ST, cam.W, X, pl.Xd, pl.Xdd, pl.t, model.q_nominal, alive=alive)
+
+    same = along(pl.X, True)
+    np.testing.assert_allclose(same.q, cam.dyn.q, rtol=0, atol=1e-12)
+    np.testing.assert_array_equal(same.ik_iterations, cam.dyn.ik_iterations)
+    far = along(pl.X.at[i, 0].add(2.0), True)  # the CoM 2 m ahead of both feet at one waypoint
+    assert bool(far.ik_converged[:i].all()) and not bool(far.ik_converged[i:].any())
+    np.testing.assert_array_equal(far.q[:i], same.q[:i])
+    assert int(far.ik_iterations[i]) > 0 and not np.any(np.asarray(far.ik_iterations[i + 1:]))
+    assert np.all(np.isfinite(np.asarray(far.q)))
+    none = along(pl.X, False)
+    assert not bool(none.ik_converged.any()) and not np.any(np.asarray(none.ik_iterations))
+
+
 def test_vmap_equals_loop_and_forward_derivative_matches_finite_differences(talos):
     # its own model and gait, not the `plans` fixture: under xdist this test runs on
     # a worker of its own (tests/conftest.py), beside the rest of this file

@@ -6,7 +6,11 @@ until |delta_e_{k+1} - delta_e_k|_inf <= tol or a maximum count.
 :class:`FixedPointIteration` runs any such map ``fun(x, theta) -> (x_new, aux)``
 for one problem; under ``jax.vmap`` every element keeps its own convergence
 flag and iteration count (a finished element is frozen while the slowest one
-runs on).
+runs on). Under ``vmap`` the loop's body runs for every element as long as
+one runs on, and the finished ones' results are discarded; with
+``pass_active`` the map is told which (``fun(x, theta, active)``), so that a
+map with loops of its own (IK, QPs) can skip their iterations for a finished
+element instead of holding the batch at them.
 
 Differentiation (``diff=``):
   * ``"none"``: a ``lax.while_loop`` (forward-mode only), the fastest;
@@ -46,7 +50,10 @@ def _tree_inf_norm(a, b) -> jax.Array:
 
 @dataclasses.dataclass(frozen=True)
 class FixedPointIteration:
-    """``fun(x, theta) -> (x_new, aux)``; static: max_iter, diff, adjoint_iters."""
+    """``fun(x, theta) -> (x_new, aux)``; static: max_iter, diff, adjoint_iters.
+    With ``pass_active``, ``fun(x, theta, active)``: ``active`` (traced bool) is
+    False where the result will be discarded (a finished element of a vmapped
+    batch, or one :meth:`run` was told is inactive)."""
 
     fun: Callable
     max_iter: int = 10
@@ -55,6 +62,7 @@ class FixedPointIteration:
     adjoint_iters: int = 100
     adjoint_tol: float = 1e-12
     keep_history: bool = False  # record every iterate (Fig. 3 of the paper: offsets per iteration)
+    pass_active: bool = False
 
     def __post_init__(self):
         if self.diff not in ("none", "unroll", "implicit"):
@@ -65,14 +73,17 @@ class FixedPointIteration:
     def _dist(self, a, b):
         return _tree_inf_norm(a, b) if self.distance is None else self.distance(a, b)
 
+    def _call(self, fun, x, theta, active):
+        return fun(x, theta, active) if self.pass_active else fun(x, theta)
+
     def _aux_zeros(self, fun, x0, theta):
         """Zeros shaped as fun's aux. ``fun`` is the jitted map the loop calls too:
         its trace here is the loop's (JAX keeps it), so the map is traced once."""
-        shapes = jax.eval_shape(fun, x0, theta)[1]
+        shapes = jax.eval_shape(lambda x, th: self._call(fun, x, th, jnp.asarray(True)), x0, theta)[1]
         return jax.tree_util.tree_map(lambda s: jnp.zeros(s.shape, s.dtype), shapes)
 
-    def _loop(self, x0, theta, tol):
-        """while_loop version (forward only)."""
+    def _loop(self, x0, theta, tol, active=None):
+        """while_loop version (forward only); ``active`` False: no iterations."""
         fun = jax.jit(self.fun)
         n = max(self.max_iter, 1)
         hist0 = jnp.full((n,), jnp.nan)
@@ -82,13 +93,15 @@ class FixedPointIteration:
             return FixedPointResult(x0, aux0, jnp.zeros((), jnp.int32), jnp.asarray(False), hist0[:0],
                                     jax.tree_util.tree_map(lambda h: h[:0], xs0) if self.keep_history else None)
 
+        on = jnp.asarray(True) if active is None else active
+
         def cond(c):
             _, _, it, done, _, _ = c
-            return (~done) & (it < self.max_iter)
+            return (~done) & (it < self.max_iter) & on
 
         def body(c):
-            x, _, it, _, hist, xs = c
-            x_new, aux = fun(x, theta)
+            x, _, it, done, hist, xs = c
+            x_new, aux = self._call(fun, x, theta, cond(c))  # cond False: a vmapped element's discarded step
             d = self._dist(x_new, x)
             if self.keep_history:
                 later = jnp.arange(n) >= it  # this and the later rows: frozen at the last iterate
@@ -112,7 +125,7 @@ class FixedPointIteration:
 
         def step(c, k):
             x, aux, it, done = c
-            x_new, aux_new = fun(x, theta)
+            x_new, aux_new = self._call(fun, x, theta, ~done)
             d = self._dist(x_new, x)
             keep = lambda new, old: jax.tree_util.tree_map(lambda a, b: jnp.where(done, b, a), new, old)  # noqa: E731
             x_out = keep(x_new, x)
@@ -123,8 +136,15 @@ class FixedPointIteration:
         (x, aux, it, done), hist = jax.lax.scan(step, init, jnp.arange(self.max_iter))
         return FixedPointResult(x, aux, it, done, hist, None)
 
-    def run(self, x0, theta, tol=1e-6) -> FixedPointResult:
+    def run(self, x0, theta, tol=1e-6, active=None) -> FixedPointResult:
+        """Iterate from x0. ``active`` (traced bool, ``diff="none"`` only): where
+        False, no iteration at all (x0 comes back, not converged): an element
+        of a vmapped batch whose result the caller discards."""
         tol = jnp.asarray(tol)
+        if active is not None:
+            if self.diff != "none":
+                raise ValueError(f"FixedPointIteration.run(active=...): only with diff='none', not {self.diff!r}")
+            return self._loop(x0, theta, tol, active)
         if self.diff == "unroll":
             return self._scan(x0, theta, tol)
         if self.diff == "implicit":
@@ -145,7 +165,8 @@ def _implicit_fwd(solver, x0, theta, tol):
 def _implicit_bwd(solver, saved, g):
     x_star, theta = saved
     g_x = g.x
-    _, vjp_x = jax.vjp(lambda x: solver.fun(x, theta)[0], x_star)
+    on = jnp.asarray(True)
+    _, vjp_x = jax.vjp(lambda x: solver._call(solver.fun, x, theta, on)[0], x_star)
 
     def adj_step(c):
         w, _, k = c
@@ -156,7 +177,7 @@ def _implicit_bwd(solver, saved, g):
     w, _, _ = jax.lax.while_loop(
         lambda c: (c[1] > solver.adjoint_tol) & (c[2] < solver.adjoint_iters), adj_step, (g_x, jnp.asarray(jnp.inf), 0)
     )
-    _, vjp_theta = jax.vjp(lambda th: solver.fun(x_star, th)[0], theta)
+    _, vjp_theta = jax.vjp(lambda th: solver._call(solver.fun, x_star, th, on)[0], theta)
     (theta_bar,) = vjp_theta(w)
     x0_bar = jax.tree_util.tree_map(jnp.zeros_like, x_star)
     return x0_bar, theta_bar, None
