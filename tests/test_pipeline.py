@@ -18,13 +18,17 @@ def small_gait():
 
 
 def test_dense_cop_error_baseline_against_cam_aware(talos, small_gait):
+    """At 1 kHz over single support: the CAM-aware plan's CoP error against the
+    baseline's, which is its iteration 0 (no offsets, the Section III swing;
+    pipeline.per_iteration_cop, Figs. 3 and 4, also what `jaxcam plan --plot`
+    draws, so this compile serves the CLI test too)."""
     st, p = small_gait
-    base = pipeline.run_plan(talos, st, p, method="baseline")
     cam = pipeline.run_plan(talos, st, p, method="cam", max_iter=4)
-    b, c = base.metrics, cam.metrics
-    for ax in "xy":
+    per = pipeline.per_iteration_cop(talos, st, p, cam)["cop_err_mean_per_iteration"]
+    c = cam.metrics
+    for k, ax in enumerate("xy"):
         assert c[f"cop_err_mean_{ax}"] < 1e-3  # below 1 mm over single support, at 1 kHz
-        assert b[f"cop_err_mean_{ax}"] > 3 * c[f"cop_err_mean_{ax}"]  # the baseline's several times larger
+        assert per[0, k] > 3 * c[f"cop_err_mean_{ax}"]  # the baseline's several times larger
     assert c["ik_converged"] and c["ik_residual_max"] < 1e-8
     assert c["cop_margin_min"] > 0.0  # the multi-body CoP stays on the stance sole
     assert 0.0 < c["qdot_ratio_max"] < 1.0
