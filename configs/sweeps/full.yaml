@@ -9,7 +9,7 @@ robot: talos
 methods: [baseline, cam]
 max_iter: 10
 tol: 1.0e-4
-chunk: 64
+chunk: 16         # gaits per compiled batch: the default map's executables; a batch runs its loops as long as its hardest member, so small chunks waste less
 per_interval: 8
 cop_margin: 0.0
 limits:
