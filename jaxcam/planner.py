@@ -623,7 +623,7 @@ def plan_cam(model: PlannerModel, p: gait.GaitParams, st: gait.GaitStructure, me
     res = fp.run(tuple(start), None, s.tol, active)
     delta, W, qp_last = res.x
     plan = dcm.plan_dcm(p, st, delta)
-    alive = None if not give_up and active is None else (True if active is None else active)
+    alive = active if active is not None else (True if give_up else None)
     dyn = waypoint_dynamics(model, p, st, plan, W, alive=alive)
     cam_rate_model, status, its = res.aux
     if n_iter == 0:

@@ -100,7 +100,7 @@ class FixedPointIteration:
             return (~done) & (it < self.max_iter) & on
 
         def body(c):
-            x, _, it, done, hist, xs = c
+            x, _, it, _, hist, xs = c
             x_new, aux = self._call(fun, x, theta, cond(c))  # cond False: a vmapped element's discarded step
             d = self._dist(x_new, x)
             if self.keep_history:
