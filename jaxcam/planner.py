@@ -570,37 +570,18 @@ def plan_cam(model: PlannerModel, p: gait.GaitParams, st: gait.GaitStructure, me
     (:func:`jaxcam.validate.plan_within_limits`' later rounds). Under ``vmap``
     the members that have converged are told the same inside the loop
     (:class:`FixedPointIteration`'s ``pass_active``)."""
-    s = PlannerSettings() if settings is None else settings
-    n_iter = 0 if method == "baseline" else max_iter
-    n_leg = model.leg_dofs.shape[0] // 2
-    scale = jnp.ones((st.n_steps, 2, n_leg)) if limit_scale is None else limit_scale
-    T, distance = algorithm1_map(model, p, st, method, s, midpoints, scale, n_sw, cam_ref, cam_rate_ref)
-    fp = FixedPointIteration(T, max_iter=n_iter, distance=distance, keep_history=True, pass_active=True)
-    start = PlanStart.cold(model, p, st, n_sw, midpoints) if start is None else start
-    res = fp.run(tuple(start), None, s.tol, active)
-    alive = active if active is not None else (True if give_up else None)
-    d_hist, W_hist, _ = res.history
-    return plan_of_state(model, p, st, n_iter > 0, res.x, res.aux, res.iterations, res.converged, scale, alive,
-                         res.delta, d_hist, W_hist)
-
-
-def algorithm1_map(model: PlannerModel, p: gait.GaitParams, st: gait.GaitStructure, method: str,
-                   s: PlannerSettings, midpoints: bool, scale: jax.Array, n_sw: int = 5,
-                   cam_ref: jax.Array | None = None, cam_rate_ref: jax.Array | None = None):
-    """One iteration of Algorithm 1 (lines 10-21) for one gait, as the map
-    ``T(x, theta, on) -> (x_new, (cam_rate, qp_status, qp_iterations))`` on
-    ``x = tuple(PlanStart)`` and its ``distance(x_new, x)`` (line 21); ``on``
-    False solves nothing (a discarded step). :func:`plan_cam` iterates it in a
-    :class:`FixedPointIteration`; the sweep steps it in slots
-    (:mod:`jaxcam.stream`)."""
     if method not in METHODS:
         raise ValueError(f"method = {method!r}: allowed {', '.join(METHODS)}")
+    s = PlannerSettings() if settings is None else settings
     use_swing = method in ("swing", "cam")
     use_offsets = method in ("ecmp", "cam")
+    n_iter = 0 if method == "baseline" else max_iter
     L_ref, Ld_ref = gait.cam_waypoints(st)
     cam_ref = L_ref if cam_ref is None else cam_ref
     cam_rate_ref = Ld_ref if cam_rate_ref is None else cam_rate_ref
     W0 = default_swing_waypoints(p, st, n_sw)
+    n_leg = model.leg_dofs.shape[0] // 2
+    scale = jnp.ones((st.n_steps, 2, n_leg)) if limit_scale is None else limit_scale
 
     def T(x, theta, on):
         delta, W, warm = x
@@ -637,26 +618,17 @@ def algorithm1_map(model: PlannerModel, p: gait.GaitParams, st: gait.GaitStructu
             return jnp.max(jnp.abs(a[0] - b[0]))
         return jnp.max(jnp.abs(a[1] - b[1]))
 
-    return T, distance
-
-
-def plan_of_state(model: PlannerModel, p: gait.GaitParams, st: gait.GaitStructure, iterated: bool, x, aux,
-                  iterations: jax.Array, fp_converged: jax.Array, scale: jax.Array, alive=None,
-                  delta: jax.Array | None = None, d_hist: jax.Array | None = None,
-                  W_hist: jax.Array | None = None) -> CAMPlan:
-    """The :class:`CAMPlan` of Algorithm 1's state ``x`` (``tuple(PlanStart)``)
-    after ``iterations``: the final DCM plan and computeIKwithCMM along it
-    (``alive``: :func:`dynamics_along`'s), with the last iteration's ``aux``
-    (:func:`algorithm1_map`; ``iterated`` (bool, may be traced) False: there
-    was none, the plan's own CAM rate stands for the model's). Where there is no history (the sweep's slots,
-    :mod:`jaxcam.stream`), ``delta``, ``d_hist`` and ``W_hist`` are empty."""
-    delta_e, W, qp_last = x
-    plan = dcm.plan_dcm(p, st, delta_e)
+    fp = FixedPointIteration(T, max_iter=n_iter, distance=distance, keep_history=True, pass_active=True)
+    start = PlanStart.cold(model, p, st, n_sw, midpoints) if start is None else start
+    res = fp.run(tuple(start), None, s.tol, active)
+    delta, W, qp_last = res.x
+    plan = dcm.plan_dcm(p, st, delta)
+    alive = active if active is not None else (True if give_up else None)
     dyn = waypoint_dynamics(model, p, st, plan, W, alive=alive)
-    cam_rate_model, status, its = aux
-    cam_rate_model = jnp.where(iterated, cam_rate_model, dyn.cam_rate)
-    if delta is None:
-        delta, d_hist, W_hist = jnp.zeros((0,)), jnp.zeros((0,) + delta_e.shape), jnp.zeros((0,) + W.shape)
-    converged = fp_converged & jnp.all(dyn.ik_converged)  # an unreachable plan is no fixed point
-    return CAMPlan(delta_e, W, plan, dyn, cam_rate_model, status, its, iterations, converged, delta,
+    cam_rate_model, status, its = res.aux
+    if n_iter == 0:
+        cam_rate_model = dyn.cam_rate
+    d_hist, W_hist, _ = res.history
+    converged = res.converged & jnp.all(dyn.ik_converged)  # an unreachable plan is no fixed point
+    return CAMPlan(delta, W, plan, dyn, cam_rate_model, status, its, res.iterations, converged, res.delta,
                    d_hist, W_hist, qp_last, scale)

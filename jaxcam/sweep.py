@@ -2,19 +2,13 @@
 
 A sweep YAML (``configs/sweeps/default.yaml``) names a gait YAML, the robot,
 the methods and a grid over that gait's parameters. Every gait runs through
-Algorithm 1 (:func:`jaxcam.planner.algorithm1_map`, the iteration of
-:func:`jaxcam.planner.plan_cam`) and the multi-body validation
+Algorithm 1 (:func:`jaxcam.planner.plan_cam`) and the multi-body validation
 (:mod:`jaxcam.validate`, sampled ``per_interval`` times per waypoint
-interval) for each method. The gaits are split into chunks (``chunk``
-gaits, one task and one part file each), and a worker plans a group of
-tasks of one method as a stream through ``chunk`` slots
-(:mod:`jaxcam.stream`: one compiled step of Algorithm 1 per call, a gait
-that has converged leaves its slot for the next, the finished ones
-validated ``chunk`` at a time by a program all methods share): one compile
-per program, bounded memory. Each finished task is written at once
-(``parts/``, an atomic rename), so an interrupted sweep loses nothing it
-finished and ``--resume`` skips it; a gait's plan does not depend on the
-gaits beside it, so the table is the same with or without resume.
+interval) for each method, in fixed-size chunks: one compile per method,
+bounded memory. Each finished chunk is written at once (``parts/``, an
+atomic rename), so an interrupted sweep loses nothing it finished and
+``--resume`` skips it; the chunks are the same with or without resume, so
+the table is too.
 
 A ``refine: {stride: S}`` block plans a two-axis grid only where the
 verdict changes (:mod:`jaxcam.refine`): per method the lattice of every
@@ -58,14 +52,14 @@ import os
 import re
 import time
 from pathlib import Path
-from typing import Any, NamedTuple
+from typing import Any
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 import yaml
 
-from jaxcam import gait, planner, refine, stream, validate
+from jaxcam import gait, planner, refine, validate
 from jaxcam.pipeline import sole_half_sizes
 from jaxcam.solvers import Status
 from jaxcam.workers import resolve_workers, worker_pool
@@ -293,7 +287,7 @@ def gait_batch(st: gait.GaitStructure, base: dict, rows: list[dict]) -> gait.Gai
     return jax.tree_util.tree_map(lambda *a: jnp.stack(a), *ps)
 
 
-# --- per-gait evaluation (jittable, vmapped over slots or a batch) ---------------
+# --- per-gait evaluation (jittable, vmapped over a chunk) ----------------------
 
 
 def plan_gaits(model: planner.PlannerModel, p: gait.GaitParams, st: gait.GaitStructure, method: str,
@@ -321,19 +315,7 @@ def continued_starts(model: planner.PlannerModel, pb: gait.GaitParams, st: gait.
     return jax.vmap(one)(pb, neighbour, has)
 
 
-class MethodKind(NamedTuple):
-    """What a method does, as (possibly traced) bools: one validation program
-    serves every method (:func:`finish`)."""
-
-    iterates: Any  # Algorithm 1 iterates (every method but the baseline)
-    swing: Any  # swing QPs, held to the joint limits in rounds (swing, cam)
-
-    @staticmethod
-    def of(method: str) -> "MethodKind":
-        return MethodKind(method != "baseline", method in ("swing", "cam"))
-
-
-def verdict(model: planner.PlannerModel, p: gait.GaitParams, st: gait.GaitStructure, kind: MethodKind,
+def verdict(model: planner.PlannerModel, p: gait.GaitParams, st: gait.GaitStructure, method: str,
             settings: planner.PlannerSettings, cp: planner.CAMPlan, m: validate.DenseMotion, sole_half: np.ndarray,
             cop_margin) -> dict[str, jax.Array]:
     """One gait's reason code (:data:`REASONS`) and margins from its plan and dense motion."""
@@ -353,7 +335,7 @@ def verdict(model: planner.PlannerModel, p: gait.GaitParams, st: gait.GaitStruct
     status = cp.qp_status
     qp_infeasible = jnp.any((status == Status.PRIMAL_INFEASIBLE) | (status == Status.DUAL_INFEASIBLE))
     qp_stalled = jnp.any((status == Status.MAX_ITER) | (status == Status.NUMERICAL_ERROR))
-    converged = (cp.converged | ~jnp.asarray(kind.iterates)) & ~qp_stalled
+    converged = (cp.converged | (method == "baseline")) & ~qp_stalled
     checks = [~ik_ok, ~finite, ~qd_ok, ~qdd_ok, ~tau_ok, ~contact_ok, ~cop_ok, qp_infeasible, ~converged]
     reason = jnp.int32(0)
     for code in range(len(checks), 0, -1):  # the first failing check wins
@@ -378,70 +360,42 @@ def verdict(model: planner.PlannerModel, p: gait.GaitParams, st: gait.GaitStruct
         "qp_status_max": jnp.max(status),
         # every swing QP of the last iteration at its exact solution (swing_qp.SWING_SOLVER);
         # an unpolished one is ADMM's iterate, which depends on its warm start
-        "qp_polished": jnp.where(kind.swing, jnp.all(cp.qp.polished), True),
+        "qp_polished": jnp.all(cp.qp.polished) if method in ("swing", "cam") else jnp.asarray(True),
     }
 
 
 _COMPILED: dict = {}
 
 
-def finish(model: planner.PlannerModel, p: gait.GaitParams, st: gait.GaitStructure, kind: MethodKind,
-           settings: planner.PlannerSettings, per_interval: int, sole_half: np.ndarray, cop_margin, scale, x, aux,
-           it, done):
-    """One gait's round of Algorithm 1 validated (:mod:`jaxcam.stream`'s
-    ``finish``): the final plan of its state ``x`` after ``it`` iterations
-    (:func:`jaxcam.planner.plan_of_state`), the dense motion at
-    ``per_interval`` samples an interval (its IK gives up at the first
-    unreachable sample: the reason is ``ik_unreachable`` whatever the rest
-    is), the verdict, and the limit rounds' rule
-    (:func:`jaxcam.validate.next_round`; only methods with swing QPs).
-    Returns (verdict, another round needed, its bound factors, the plan's
-    state, its :meth:`PlanStart.relative` form)."""
-    cp = planner.plan_of_state(model, p, st, kind.iterates, x, aux, it, done, scale, alive=True)
-    m = validate.dense_motion(model, p, st, cp, validate.interval_times(cp.plan.t, per_interval), give_up=True)
-    need, new_scale = validate.next_round(cp, validate.limit_overshoot(model, p, st, m, settings), scale)
-    out = verdict(model, p, st, kind, settings, cp, m, sole_half, cop_margin)
-    state = planner.PlanStart.of(cp)
-    return out, need & kind.swing, new_scale, tuple(state), state.relative(p, st)
-
-
-def stream_fns(robot_name: str, st: gait.GaitStructure, per_interval: int) -> dict:
-    """The sweep's jitted programs on a batch of slots (:mod:`jaxcam.stream`),
-    each with its cache key: ``start(pb, neighbour, has)``, each gait's start
-    (:func:`continued_starts`); ``step_<method>(slots, settings, max_iter)``,
-    one Algorithm 1 iteration per slot; ``finish(pb, kind, settings, margin,
-    scale, x, aux, it, done)`` (:func:`finish`), which every method shares
-    (the baseline is ``finish`` alone). Limits, tolerances, the margin,
-    ``max_iter`` and the method's kind are traced, so one compile serves
-    every sweep with the same robot, gait structure and ``per_interval`` in
-    this process, and the stored executable every later process (the key
-    names the gait's structure, not its file: the gait's numbers are
-    arguments). ``model``: the planner model they close over."""
+def chunk_fn(robot_name: str, st: gait.GaitStructure, method: str, cfg: SweepConfig):
+    """The jitted, vmapped evaluator of one chunk for ``method``:
+    ``fn(params_batch, settings, cop_margin, neighbour, has_neighbour) ->
+    (verdicts, final states)``; the states (:meth:`PlanStart.relative` form)
+    are the next level's starts (:func:`continued_starts`; the baseline has
+    no loop and ignores them). Limits, tolerances and the margin are traced
+    arguments, so one compile serves every sweep with the same robot, gait
+    structure, method and static sizes in this process, and the stored
+    executable every later process (the key names the gait's structure, not
+    its file: the gait's numbers are arguments)."""
     from jaxcam.robot import resolve_config_path
 
-    base = (robot_name, resolve_config_path(robot_name).read_text(), repr(st))
-    if (base, per_interval) not in _COMPILED:
+    key = (robot_name, resolve_config_path(robot_name).read_text(), repr(st), method, cfg.max_iter, cfg.per_interval)
+    if key not in _COMPILED:
         from jaxcam.robot import load_robot
 
         robot = load_robot(robot_name)
-        model = planner.planner_model(robot, structured=False)  # slots of ~16: latency-bound (README)
+        model = planner.planner_model(robot, structured=False)  # chunks of ~16: latency-bound (README)
         half = sole_half_sizes(robot)
 
-        def start(pb, neighbour, has):
-            return tuple(continued_starts(model, pb, st, neighbour, has))
+        def chunk(pb, settings, margin, neighbour, has):
+            start = continued_starts(model, pb, st, neighbour, has) if method != "baseline" else None
+            cp, m = plan_gaits(model, pb, st, method, settings, cfg.max_iter, cfg.per_interval, batched=True,
+                               start=start)
+            out = jax.vmap(lambda p, cp, m: verdict(model, p, st, method, settings, cp, m, half, margin))(pb, cp, m)
+            return out, jax.vmap(lambda p, cp: planner.PlanStart.of(cp).relative(p, st))(pb, cp)
 
-        def fin(pb, kind, settings, margin, scale, x, aux, it, done):
-            one = lambda p, *a: finish(model, p, st, kind, settings, per_interval, half, margin, *a)  # noqa: E731
-            return jax.vmap(one)(pb, scale, x, aux, it, done)
-
-        def stepper(method):
-            return jax.jit(lambda slots, settings, max_iter: stream.step(model, st, method, settings, max_iter, slots))
-
-        fns = {"model": model, "start": (base + ("start",), jax.jit(start)),
-               "finish": (base + ("finish", per_interval), jax.jit(fin))}
-        fns |= {"step_" + m: (base + ("step", m), stepper(m)) for m in planner.METHODS if m != "baseline"}
-        _COMPILED[(base, per_interval)] = fns
-    return _COMPILED[(base, per_interval)]
+        _COMPILED[key] = jax.jit(chunk)
+    return key, _COMPILED[key]
 
 
 def _executable(key, fn, args):
@@ -531,33 +485,12 @@ def _start_template(st: gait.GaitStructure, pb: gait.GaitParams) -> planner.Plan
     return jax.tree_util.tree_map(lambda a: np.zeros(a.shape, a.dtype), shapes)
 
 
-class _Programs(NamedTuple):
-    start: Any
-    step: Any  # None: the method does not iterate
-    finish: Any
-    slots: stream.Slots  # empty slots (numpy) of the sweep's shape
-
-
-def _programs(cfg: SweepConfig, inputs, method: str) -> tuple[_Programs, float]:
-    """(the compiled programs that plan ``method`` in slots of ``cfg.chunk``,
-    compile seconds spent now); the costliest first, so that two workers
-    starting on different methods compile different programs side by side."""
+def _method_executable(cfg: SweepConfig, inputs, method: str):
+    """(executable of ``method`` for the sweep's chunk shape, compile seconds spent now)."""
     st, base, settings, margin = inputs
-    fns = stream_fns(cfg.robot, st, cfg.per_interval)
     pb0 = gait_batch(st, base, [cfg.rows[0]] * cfg.chunk)
-    slots = stream.empty_slots(fns["model"], st, "cam", pb0)
-    n = cfg.chunk
-    kind = MethodKind(np.asarray(True), np.asarray(True))
-    seconds = 0.0
-    step = None
-    if method != "baseline":
-        step, dt = _executable(*fns["step_" + method], (slots, settings, np.int32(cfg.max_iter)))
-        seconds += dt
-    finish_args = (pb0, kind, settings, margin, slots.scale, slots.x, slots.aux, slots.it, slots.done)
-    fin, dt = _executable(*fns["finish"], finish_args)
-    seconds += dt
-    start, dt = _executable(*fns["start"], (pb0, _start_template(st, pb0), np.zeros(n, bool)))
-    return _Programs(start, step, fin, slots), seconds + dt
+    args = (pb0, settings, margin, _start_template(st, pb0), np.zeros(cfg.chunk, bool))
+    return _executable(*chunk_fn(cfg.robot, st, method, cfg), args)
 
 
 STATE_FIELDS = ("delta_e_xy", "W", "qp_x", "qp_z", "qp_y")
@@ -637,99 +570,36 @@ def _gait_columns(cfg: SweepConfig, base: dict, i: int) -> dict:
 
 
 def compute_part(cfg: SweepConfig, idx: list[int], method: str, path: str | os.PathLike) -> tuple[str, int, float, float]:
-    """:func:`compute_parts` of one task."""
-    return compute_parts(cfg, [(idx, method, path)])
-
-
-def compute_parts(cfg: SweepConfig, tasks: list[tuple[list[int], str, str]]) -> tuple[str, int, float, float]:
-    """Plan and validate the gaits of ``tasks`` (each at most a chunk, all of
-    one method) in one stream of ``cfg.chunk`` slots (:mod:`jaxcam.stream`),
-    and write each task's part file (atomically) as soon as its last gait is
-    done. Runs in this process or in a worker (:mod:`jaxcam.workers`); the
-    programs are compiled (or loaded from the persistent cache) on first use
-    in a process and kept. ``seconds_per_gait`` is each gait's share of the
-    programs' calls (a step's time split among the gaits it iterated, a
-    validation's among those it validated). Returns (method, gaits, compute
-    seconds, compile seconds spent)."""
+    """Plan and validate the gaits ``idx`` (at most a chunk) with ``method``
+    and write their part file ``path`` (atomically). Runs in this process or
+    in a worker (:mod:`jaxcam.workers`); the executable is compiled (or
+    loaded from the persistent cache) on first use in a process and kept.
+    Returns (method, gaits, compute seconds, compile seconds spent)."""
     inputs = _inputs(cfg)
     st, base, settings, margin = inputs
-    method = tasks[0][1]
-    if any(m != method for _, m, _ in tasks):
-        raise ValueError("compute_parts: the tasks of one call share a method")
-    progs, compile_s = _programs(cfg, inputs, method)
-    kind = jax.tree_util.tree_map(np.asarray, MethodKind.of(method))
-    n_leg = progs.slots.scale.shape[-1]
-    gaits, pending = [], []
+    exe, compile_s = _method_executable(cfg, inputs, method)
+    rows_c = [cfg.rows[i] for i in idx]
+    padded = rows_c + [rows_c[-1]] * (cfg.chunk - len(rows_c))  # fixed shape: one compile
+    pb = gait_batch(st, base, padded)
+    path = Path(path)
+    neighbour, has, start_gait = neighbour_starts(cfg, path, method, idx, _start_template(st, pb))
     t0 = time.perf_counter()
-    for t, (idx, _, path) in enumerate(tasks):
-        rows_c = [cfg.rows[i] for i in idx]
-        pb = gait_batch(st, base, rows_c + [rows_c[-1]] * (cfg.chunk - len(rows_c)))
-        neighbour, has, start_gait = neighbour_starts(cfg, Path(path), method, idx, _start_template(st, pb))
-        x = stream._host(progs.start(pb, neighbour, has))
-        pb = stream._host(pb)
-        gaits += [stream.Gait((t, j), stream._get(pb, j), stream._get(x, j), np.ones((st.n_steps, 2, n_leg)))
-                  for j in range(len(idx))]
-        pending.append({"idx": idx, "path": Path(path), "start_gait": start_gait, "rows": {}, "states": {}})
-
-    def write(task):
-        idx = task["idx"]
-        out_rows = []
-        for j, i in enumerate(idx):
-            res, seconds = task["rows"][j]
-            r = _gait_columns(cfg, base, i) | {"method": method, "evaluation": "evaluated",
-                                               "seconds_per_gait": seconds, "start_gait": int(task["start_gait"][j])}
-            r |= {k: np.asarray(v).item() for k, v in res.items()}
-            r["reason"] = REASONS[int(res["reason"])]
-            r["feasible"] = int(res["reason"]) == 0
-            out_rows.append(r)
-        if cfg.refine_stride is not None:  # the next level's starts, written before the part marks the task done
-            states = jax.tree_util.tree_map(lambda *a: np.stack(a), *[task["states"][j] for j in range(len(idx))])
-            usable = np.asarray([r["reason"] in REUSABLE and bool(r["converged"]) for r in out_rows])
-            _save_states(state_path(task["path"]), idx, states, usable)
-        _write_atomic(task["path"], _rows_text(table_columns(cfg), out_rows))
-
-    def done(g, row, state):
-        t, j = g.key
-        task = pending[t]
-        task["rows"][j] = (row, g.seconds)
-        task["states"][j] = planner.PlanStart(*state)
-        if len(task["rows"]) == len(task["idx"]):
-            write(task)
-
-    fin = lambda *a: progs.finish(a[0], kind, settings, margin, *a[1:])  # noqa: E731
-    step = None if progs.step is None else (lambda slots: progs.step(slots, settings, np.int32(cfg.max_iter)))
-    stream.run(gaits, progs.slots, step, fin, cfg.max_iter, validate.LIMIT_ROUNDS, done)
-    return method, len(gaits), time.perf_counter() - t0, compile_s
-
-
-GROUP_TASKS = 6
-"""Tasks per stream (:func:`stream_groups`), where there are many: enough
-gaits that a stream's slots stay full, few enough that the workers balance."""
-
-
-def stream_groups(tasks: list, workers: int, by_cost: bool = False) -> list[list]:
-    """``tasks`` in the streams that plan them (:func:`compute_parts`): per
-    method, at least ``workers`` groups (one with a single worker;
-    ``len / GROUP_TASKS`` where that is more), in :func:`task_order`'s order of
-    the groups. A group keeps its tasks' order, so its parts are written in
-    that order. ``by_cost``: the tasks come costliest first (a refinement
-    level, :func:`by_difficulty`), and each group takes consecutive ones, so
-    that a stream's gaits are alike (under ``vmap`` a step costs what its
-    hardest slot's inner loops cost) and the workers take the long groups
-    first; else (a grid's chunks, whose costs are unknown) they are dealt in
-    turn, so that each group holds some of every part of the grid."""
-    by_method: dict[str, list] = {}
-    for t in tasks:
-        by_method.setdefault(t[1], []).append(t)
-    groups = {}
-    for m, ts in by_method.items():
-        n = 1 if workers <= 1 else min(len(ts), max(workers, -(-len(ts) // GROUP_TASKS)))
-        if by_cost:
-            cut = [round(k * len(ts) / n) for k in range(n + 1)]
-            groups[m] = [ts[cut[k]:cut[k + 1]] for k in range(n)]
-        else:
-            groups[m] = [ts[k::n] for k in range(n)]
-    return task_order(groups)
+    res, states = jax.device_get(jax.block_until_ready(exe(pb, settings, margin, neighbour, has)))
+    dt = time.perf_counter() - t0
+    out_rows = []
+    for j, i in enumerate(idx):
+        r = _gait_columns(cfg, base, i) | {"method": method, "evaluation": "evaluated",
+                                           "seconds_per_gait": dt / len(idx), "start_gait": int(start_gait[j])}
+        for k, v in res.items():
+            r[k] = v[j].item()
+        r["reason"] = REASONS[int(res["reason"][j])]
+        r["feasible"] = int(res["reason"][j]) == 0
+        out_rows.append(r)
+    if cfg.refine_stride is not None:  # the next level's starts, written before the part marks the task done
+        usable = np.asarray([REASONS[int(c)] in REUSABLE for c in res["reason"]]) & np.asarray(res["converged"])
+        _save_states(state_path(path), idx, states, usable)
+    _write_atomic(path, _rows_text(table_columns(cfg), out_rows))
+    return method, len(idx), dt, compile_s
 
 
 def task_order(by_method: dict[str, list]) -> list:
@@ -784,11 +654,14 @@ def _cost(row: dict) -> int:
 
 def by_difficulty(cfg: SweepConfig, method: str, points: list, level: int, rows: list[dict]) -> list:
     """A level's points ordered by the cost of their nearest gait planned at a
-    coarser level (:func:`_cost`), the costliest first (ties by grid order):
-    a stream (:mod:`jaxcam.stream`) ends when its last gait does, so the long
-    ones start first and the short ones fill the slots at the end (longest
-    processing time first). Only coarser levels are read (complete before
-    this one): a resumed sweep orders the same way."""
+    coarser level (:func:`_cost`), the costliest first (ties by grid order), so
+    that each chunk holds gaits of like difficulty (a vmapped chunk runs its
+    loops until its slowest member is done: hard gaits grouped together hold
+    one chunk, not all) and the workers take the longest chunks first, the
+    short ones last (longest processing time first: the level's last task is
+    a short one, not the longest, while the other worker waits). Only coarser
+    levels are read (complete before this one): a resumed sweep orders the
+    same way."""
     known = [r for r in rows if r["method"] == method and r["_level"] is not None and r["_level"] < level]
     if not known:
         return list(points)
@@ -820,16 +693,15 @@ def run_sweep(cfg: SweepConfig, out: str | os.PathLike, resume: bool = False, pr
               max_chunks: int | None = None, workers: int = 1) -> dict:
     """Run (or resume) the sweep into ``out``; returns the summary (also summary.json).
 
-    The work is one task per chunk and method, each written to its own part
-    file when it finishes, so an interruption keeps every finished task and
-    ``resume`` computes only the missing ones; the tasks are planned in
-    streams of a method's tasks (:func:`stream_groups`, :func:`compute_parts`). With
+    The work is one task per chunk and method (:func:`task_order`), each
+    written to its own part file when it finishes, so an interruption keeps
+    every finished task and ``resume`` computes only the missing ones. With
     a ``refine:`` block the tasks come level by level (:mod:`jaxcam.refine`),
     each level's points in chunks, and resume replays the levels from the
     parts on disk. ``max_chunks`` computes the tasks of at most that many
     new chunks (refined: at most that many new tasks; an interruption on
     purpose, for tests); the table and summary then cover what exists.
-    ``workers`` > 1 hands the streams to that many worker processes, one
+    ``workers`` > 1 hands the tasks to that many worker processes, one
     pinned to each core (:mod:`jaxcam.workers`): the table is the same.
     ``workers`` 0: one per core (at most one per task). Workers share the
     persistent compilation cache, and an executable is compiled by one of
@@ -882,13 +754,12 @@ def run_sweep(cfg: SweepConfig, out: str | os.PathLike, resume: bool = False, pr
     stats = {"plans": 0, "compile": 0.0, "compute": 0.0}
 
     def run_tasks(tasks, pool):
-        groups = stream_groups(tasks, 1 if pool is None else workers, by_cost=todo is None)
         if pool is None:
-            if tasks:  # compile apart from the steady state (every chunk of slots has one shape)
+            if tasks:  # compile apart from the steady state (one compile per method: every chunk has one shape)
                 inputs = _inputs(cfg)
-                stats["compile"] += sum(_programs(cfg, inputs, m)[1] for m in dict.fromkeys(m for _, m, _ in tasks))
-            for group in groups:
-                _, k, dt, _ = compute_parts(cfg, group)
+                stats["compile"] += sum(_method_executable(cfg, inputs, m)[1] for m in dict.fromkeys(m for _, m, _ in tasks))
+            for idx, m, path in tasks:
+                _, k, dt, _ = compute_part(cfg, idx, m, path)
                 stats["compute"] += dt
                 stats["plans"] += k
                 if bar is not None:
@@ -896,7 +767,7 @@ def run_sweep(cfg: SweepConfig, out: str | os.PathLike, resume: bool = False, pr
             return
         import concurrent.futures as cf
 
-        futures = [pool.submit(compute_parts, cfg, group) for group in groups]
+        futures = [pool.submit(compute_part, cfg, idx, m, path) for idx, m, path in tasks]
         try:
             for f in cf.as_completed(futures):
                 _, k, _, dt_compile = f.result()

@@ -184,18 +184,6 @@ def metrics(model: PlannerModel, p: gait.GaitParams, st: gait.GaitStructure, m: 
 LIMIT_SAFETY = 0.99
 """A phase whose swing overshoots a limit between the QP's samples is planned
 again with that joint's bound times ``LIMIT_SAFETY / overshoot``."""
-LIMIT_ROUNDS = 2
-"""How many further rounds a gait is planned in at most, after its first."""
-
-
-def next_round(cp: CAMPlan, over: jax.Array, scale: jax.Array) -> tuple[jax.Array, jax.Array]:
-    """The limit rounds' rule for one gait: (another round is needed, its
-    bound factors). A gait whose swing QPs all solved and whose motion
-    overshoots (``over``, :func:`limit_overshoot`) is planned again, each
-    offending phase and joint's bound times ``LIMIT_SAFETY / overshoot``."""
-    need = jnp.any(over > 1.0) & jnp.all(cp.qp_status == Status.SOLVED)
-    bad = (over > 1.0) & need
-    return need, jnp.where(bad, scale * LIMIT_SAFETY / jnp.where(bad, over, 1.0), scale)
 
 
 def limit_overshoot(model: PlannerModel, p: gait.GaitParams, st: gait.GaitStructure, m: DenseMotion,
@@ -221,7 +209,7 @@ def limit_overshoot(model: PlannerModel, p: gait.GaitParams, st: gait.GaitStruct
 
 def plan_within_limits(model: PlannerModel, p: gait.GaitParams, st: gait.GaitStructure, method: str,
                        s: planner.PlannerSettings, max_iter: int, times_of, midpoints: bool = True,
-                       batched: bool = False, rounds: int = LIMIT_ROUNDS,
+                       batched: bool = False, rounds: int = 2,
                        start: planner.PlanStart | None = None, give_up: bool = False) -> tuple[CAMPlan, DenseMotion]:
     """Algorithm 1 and its dense motion at ``times_of(p, cp)``, with the joint limits
     held at every dense sample, not only at the swing QP's.
@@ -268,9 +256,10 @@ def plan_within_limits(model: PlannerModel, p: gait.GaitParams, st: gait.GaitStr
         cp, m = pick(need, (cp_n, m_n), (cp, m))
         its = its + jnp.where(need, cp_n.iterations, 0)
         over = vm(lambda p, m: limit_overshoot(model, p, st, m, s))(p, m)
-        need, scale_n = vm(next_round)(cp, over, scale)
-        need = need & (r < rounds)
-        scale = jnp.where(need[..., None, None, None], scale_n, scale)
+        solved = jnp.all(cp.qp_status == Status.SOLVED, axis=-1)
+        need = jnp.any(over > 1.0, axis=(-3, -2, -1)) & solved & (r < rounds)
+        bad = (over > 1.0) & need[..., None, None, None]
+        scale = jnp.where(bad, scale * LIMIT_SAFETY / jnp.where(bad, over, 1.0), scale)
         return r + 1, planner.PlanStart.of(cp), scale, cp, m, need, its
 
     shapes = jax.eval_shape(planned, p, ones, start, need0)

@@ -147,18 +147,18 @@ def test_vmap_equals_loop_and_forward_derivative_matches_finite_differences(talo
         (s, e), (ds, _) = jax.jvp(score, (step_length,), (jnp.ones_like(step_length),))
         return s, e, ds
 
-    f = jax.jit(score_and_slope)
-    lengths = jnp.array([0.15, 0.25])
-    vs, ve, _ = jax.jit(jax.vmap(score_and_slope))(lengths)
+    # one batched compile gives the batch, the derivative and its central differences
+    h = 1e-5
+    lengths = jnp.array([0.15, 0.25, 0.2 - h, 0.2, 0.2 + h])
+    vs, ve, vds = jax.jit(jax.vmap(score_and_slope))(lengths)
+    f = jax.jit(score)
     for i in range(2):
-        s, e, _ = f(lengths[i])
+        s, e = f(lengths[i])
         np.testing.assert_allclose(vs[i], s, rtol=1e-10)
         np.testing.assert_allclose(ve[i], e, atol=1e-12)
     # forward mode through IK, CMM and the DCM closed form against central differences
-    g = f(0.2)[2]
-    h = 1e-5
-    fd = (f(0.2 + h)[0] - f(0.2 - h)[0]) / (2 * h)
-    np.testing.assert_allclose(g, fd, rtol=1e-5)
+    fd = (vs[4] - vs[2]) / (2 * h)
+    np.testing.assert_allclose(vds[3], fd, rtol=1e-5)
 
 
 @pytest.fixture(scope="module")

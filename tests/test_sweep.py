@@ -287,29 +287,3 @@ def test_level_points_are_ordered_by_the_cost_of_their_coarser_neighbours(tmp_pa
     assert by_difficulty(cfg, "cam", points, 1, rows) == [(2, 1), (3, 2), (1, 0), (3, 0)]
     assert by_difficulty(cfg, "cam", points, 0, rows) == points  # nothing coarser: grid order
 
-
-def test_stream_groups_hold_every_task_once_with_its_method():
-    """stream_groups: each task in exactly one group, a group of one method; one
-    group per method with one worker; at least one per worker, and about
-    GROUP_TASKS tasks a group where there are many; a refinement level's tasks
-    (costliest first) in consecutive runs, a grid's dealt in turn; the costliest
-    method's first group ahead of the cheaper method's."""
-    from jaxcam.sweep import GROUP_TASKS, stream_groups
-
-    tasks = [(list(range(k, k + 2)), m, f"{m}{k}") for m in ("baseline", "cam") for k in range(3 * GROUP_TASKS + 1)]
-    for workers in (1, 2, 5):
-        for by_cost in (False, True):
-            groups = stream_groups(tasks, workers, by_cost)
-            flat = [t for g in groups for t in g]
-            assert sorted(flat, key=str) == sorted(tasks, key=str)
-            assert all(len({t[1] for t in g}) == 1 for g in groups)
-            per = {m: [g for g in groups if g[0][1] == m] for m in ("baseline", "cam")}
-            n = len(per["cam"])
-            assert n == (1 if workers == 1 else max(workers, 4))
-            assert groups[0][0][1] == "cam"
-            for m, gs in per.items():
-                order = [tasks.index(t) for g in gs for t in g]
-                if by_cost:  # consecutive runs, the costliest first
-                    assert order == sorted(order)
-                else:
-                    assert all(tasks.index(g[1]) - tasks.index(g[0]) == n for g in gs if len(g) > 1)
