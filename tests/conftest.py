@@ -11,11 +11,12 @@ jax.config.update("jax_enable_x64", True)
 # long test with no fixture of its file's gets a group of its own. The groups
 # go out longest first (the worker that finishes takes the next; xdist's own
 # reorder, by test count, is off), so that two workers end together; the order
-# is that of the measured cold durations (issue 19).
+# is that of the measured cold durations (issue 19, session 18: test_validate_mjx, whose
+# fixture runs the tiny sweep, first; test_sweep, which then loads its stored planners, last).
 OWN_GROUP = {"test_vmap_equals_loop_and_forward_derivative_matches_finite_differences": "test_planner_vmap"}
-LONGEST_FIRST = ["test_planner_vmap", "test_planner", "test_validate_mjx", "test_sweep", "test_pipeline",
-                 "test_block_inverse", "test_rollout", "test_ik", "test_admm", "test_operators", "test_kinematics",
-                 "test_dcm"]
+LONGEST_FIRST = ["test_validate_mjx", "test_planner", "test_rollout", "test_pipeline", "test_admm", "test_ik",
+                 "test_block_inverse", "test_dcm", "test_planner_vmap", "test_kinematics", "test_operators",
+                 "test_cache", "test_sweep"]
 
 
 def pytest_collection_modifyitems(config, items):
