@@ -640,7 +640,9 @@ def refine_labels(cfg: SweepConfig, parts: str | os.PathLike) -> dict[str, dict[
 
 
 QP_CAP_COST = 3
-"""How many Algorithm 1 iterations one with a swing QP at its ADMM cap costs, about."""
+"""How many Algorithm 1 iterations one with a swing QP at its ADMM cap costs, roughly:
+a chunk's step with such a QP took 6 to 7.5 s against 1.2 to 3.5 s without
+(the polish's passes; experiments/benchmarks/README.md, session 18)."""
 
 
 def _cost(row: dict) -> int:

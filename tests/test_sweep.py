@@ -286,4 +286,3 @@ def test_level_points_are_ordered_by_the_cost_of_their_coarser_neighbours(tmp_pa
     # (0, 0) 3 iterations; (2, 2)
     assert by_difficulty(cfg, "cam", points, 1, rows) == [(2, 1), (3, 2), (1, 0), (3, 0)]
     assert by_difficulty(cfg, "cam", points, 0, rows) == points  # nothing coarser: grid order
-
