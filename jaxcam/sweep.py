@@ -639,19 +639,14 @@ def refine_labels(cfg: SweepConfig, parts: str | os.PathLike) -> dict[str, dict[
     return _labels_of(cfg, read_parts(parts, "part_r*.csv"))
 
 
-QP_CAP_COST = 3
-"""How many Algorithm 1 iterations one with a swing QP at its ADMM cap costs, roughly:
-a chunk's step with such a QP took 6 to 7.5 s against 1.2 to 3.5 s without
-(the polish's passes; experiments/benchmarks/README.md, session 18)."""
-
-
 def _cost(row: dict) -> int:
-    """What a planned gait cost, in Algorithm 1 iterations (all rounds; an
-    iteration whose swing QP ran its ADMM to the cap counts ``QP_CAP_COST``).
-    An IK-unreachable gait is cheap: its IK gives up at the first failure."""
+    """What a planned gait cost, in Algorithm 1 iterations (all rounds). An
+    IK-unreachable gait is cheap: its IK gives up at the first failure. (A
+    swing QP that runs ADMM and the polish to their caps no longer holds the
+    rest of its chunk at them, :mod:`jaxcam.solvers.packed`: it counts as the
+    iteration it is.)"""
     its = row.get("iterations", "0")
-    its = int(its) if its not in ("", "nan") else 0
-    return its * (QP_CAP_COST if int(row.get("qp_status_max", "0") or 0) == Status.MAX_ITER else 1)
+    return int(its) if its not in ("", "nan") else 0
 
 
 def by_difficulty(cfg: SweepConfig, method: str, points: list, level: int, rows: list[dict]) -> list:

@@ -263,9 +263,9 @@ def test_refined_levels_start_from_a_coarser_neighbour(straight):
 
 def test_level_points_are_ordered_by_the_cost_of_their_coarser_neighbours(tmp_path):
     """by_difficulty: a level's points sorted by what their nearest coarser-level gait
-    cost, the costliest first (Algorithm 1 iterations, those with a QP at max_iter
-    counted QP_CAP_COST times; an unreachable gait gives up at once; ties in grid
-    order); rows of this level or finer are not read (resume-stable)."""
+    cost, the costliest first (Algorithm 1 iterations; an unreachable gait gives up
+    at once; ties in grid order); rows of this level or finer are not read
+    (resume-stable)."""
     from jaxcam.sweep import by_difficulty
 
     # 5 x 5: the test's points read the same whichever axis the config puts first
@@ -282,7 +282,7 @@ def test_level_points_are_ordered_by_the_cost_of_their_coarser_neighbours(tmp_pa
             row((1, 0), "ik_unreachable", 1, level=1),  # this level's own: not read
             row((2, 1), "ik_unreachable", 1, method="baseline")]  # another method's: not read
     points = [(3, 0), (2, 1), (1, 0), (3, 2)]
-    # nearest coarser gaits: (4, 0) unreachable, 1 iteration; (2, 2) 9 iterations at max_iter;
+    # nearest coarser gaits: (4, 0) unreachable, 1 iteration; (2, 2) 9 iterations;
     # (0, 0) 3 iterations; (2, 2)
     assert by_difficulty(cfg, "cam", points, 1, rows) == [(2, 1), (3, 2), (1, 0), (3, 0)]
     assert by_difficulty(cfg, "cam", points, 0, rows) == points  # nothing coarser: grid order

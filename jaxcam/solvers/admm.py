@@ -17,9 +17,10 @@ the frozen :class:`ADMM` solver (how often residuals are checked, how many
 scaling sweeps, adaptive rho on or off, how to differentiate). ``ADMM.run``
 is a single-problem function: ``jax.vmap`` or ``jax.lax.map`` it over a batch.
 Nothing raises under jit: every problem gets a :class:`Status` code and its
-iteration count. Under ``vmap`` the while loop runs until the slowest member
-of the batch is done (finished members are frozen, not recomputed in value,
-but they pay for the iterations): batch problems of similar difficulty.
+iteration count. Under ``vmap`` the ADMM loop and the polish's passes are
+:func:`~jaxcam.solvers.packed.packed_while_loop`: once few problems of the
+batch are left running, they run on alone, packed, and the finished ones no
+longer pay for their iterations.
 
 Differentiation (``ADMM(diff=...)``):
   * ``"implicit"`` (default): a custom VJP through the KKT conditions of the
@@ -41,6 +42,7 @@ import jax.numpy as jnp
 from jax.scipy.linalg import cho_factor, cho_solve
 
 from jaxcam.solvers.operators import as_operator
+from jaxcam.solvers.packed import packed_while_loop
 
 
 class Status(enum.IntEnum):
@@ -178,7 +180,7 @@ def _fold_row_rho(qp_s: QP, sc: Scaling, s: ADMMSettings) -> tuple[QP, Scaling]:
     runs a third faster on CPU than a per-row rho vector.
     """
     ref = jax.lax.stop_gradient(qp_s)
-    eq = ref.u - ref.l < 1e-10 * (1.0 + jnp.abs(ref.u))
+    eq = _equality_rows(ref)
     free = jnp.isinf(ref.l) & jnp.isinf(ref.u)
     w2 = jnp.where(eq, s.rho_eq_scale, jnp.where(free, s.rho_min / s.rho, 1.0))
     w = jax.lax.stop_gradient(jnp.sqrt(w2))
@@ -393,103 +395,40 @@ class ADMM:
         ADMM's iterate meets the tolerances but is accurate only to them (along
         the weak directions of an ill-conditioned P, to far less, and where it
         stops depends on its warm start). The rows its z sits on a bound of
-        start an active set S, and each pass solves the equality-constrained
-        QP on S exactly (the KKT system of :func:`_kkt_solver`, regularised,
-        with iterative refinement) and mends S, up to ``polish_passes`` times:
+        start an active set S, and each pass (:func:`_polish_pass`) solves the
+        equality-constrained QP on S exactly and mends S, up to
+        ``polish_passes`` times. The first solution that is a KKT point to
+        ``eps_polish`` in the scaled problem is kept: a strictly convex QP has
+        one, so a polished solution does not depend on where ADMM started. A
+        problem stopped at max_iter is polished too, and SOLVED if a pass
+        reaches that point (an infeasible one has none). If none does, ADMM's
+        iterate stays (``QPSolution.polished`` False).
 
-        * rows whose duals have the wrong sign leave S (ADMM's set holds
-          nearly active rows that the exact solution does not);
-        * then, as the dual active-set method of Goldfarb and Idnani (Math.
-          Prog. 27, 1983) does, the most violated row p is added: its
-          multiplier grows along the KKT direction, with S's multipliers
-          kept non-negative (a row whose multiplier reaches zero first leaves
-          S and the step goes on), until p's bound holds. The dual objective
-          rises at every step, so no set comes back (adding and dropping by
-          sign alone cycled on the planner's swing QPs).
-
-        The first solution that is a KKT point to ``eps_polish`` in the scaled
-        problem (feasible, the active bounds' dual signs; stationary by
-        construction) is kept: a strictly convex QP has one, so a polished
-        solution does not depend on where ADMM started. A problem stopped at
-        max_iter is polished too, and SOLVED if a pass reaches that point (an
-        infeasible one has none). If none does, ADMM's iterate stays
-        (``QPSolution.polished`` False)."""
-        eq = qp_s.u - qp_s.l < 1e-10 * (1.0 + jnp.abs(qp_s.u))  # as _fold_row_rho (one-sided rows: inf < inf is false)
-        A = qp_s.A
-        m = qp_s.l.shape[0]
-        dt = qp_s.q.dtype
-
-        def unit(i, sign):
-            return jnp.zeros(m, dt).at[i].set(sign)
-
-        def step(c):
-            active, p, sign_p, t_p, _, _, _, k = c
-            solve = _kkt_solver(qp_s, active)
-            b = jnp.where(active > 0, qp_s.u, jnp.where(active < 0, qp_s.l, 0.0))
-            # the solution on S with row p's multiplier t_p held (p < 0: none)
-            held = jnp.where(p >= 0, t_p, 0.0) * A.rmv(unit(jnp.maximum(p, 0), sign_p))
-            x, y = solve(-qp_s.q - held, b)
-            Ax = A.mv(x)
-            tol_p = s.eps_polish * (1.0 + _inf_norm(Ax))
-            tol_d = s.eps_polish * (1.0 + _inf_norm(y))
-            u = jnp.where(active != 0, active * y, 0.0)  # S's multipliers, >= 0 when right
-            wrong = ~eq & (active != 0) & (u < -tol_d)
-            violation = jnp.where(active == 0, jnp.maximum(Ax - qp_s.u, qp_s.l - Ax), 0.0)
-            worst = jnp.argmax(violation)
-            ok = ((p < 0) & ~jnp.any(wrong) & (violation[worst] <= tol_p)
-                  & jnp.all(jnp.isfinite(x)) & jnp.all(jnp.isfinite(y)))
-            # no row being added and some of the wrong sign: drop them; else add p (chosen now or before)
-            drop_wrong = (p < 0) & jnp.any(wrong)
-            new_p = jnp.where(p >= 0, p, worst)
-            new_sign = jnp.where(p >= 0, sign_p, jnp.where(Ax[worst] > qp_s.u[worst], 1, -1))
-            # the step along p's multiplier t: x + t dx, S's multipliers u + t du
-            n_p = A.rmv(unit(new_p, new_sign))
-            dx, dy = solve(-n_p, jnp.zeros(m, dt))
-            du = jnp.where(active != 0, active * dy, 0.0)
-            slope = n_p @ dx  # d g_p / dt = -dx' P dx <= 0
-            g_p = new_sign * (Ax[new_p] - jnp.where(new_sign > 0, qp_s.u[new_p], qp_s.l[new_p]))
-            t_full = jnp.where(slope < 0, g_p / -jnp.where(slope < 0, slope, -1.0), jnp.inf)
-            blocking = ~eq & (active != 0) & (du < 0)
-            ratios = jnp.where(blocking, jnp.maximum(u, 0.0) / -jnp.where(blocking, du, -1.0), jnp.inf)
-            j = jnp.argmin(ratios)
-            t_drop = ratios[j]
-            add = t_full <= t_drop
-            stuck = ~drop_wrong & ~ok & ~jnp.isfinite(t_full) & ~jnp.isfinite(t_drop)  # no step helps: infeasible
-            keep_p = ok | drop_wrong
-            nxt_active = jnp.where(ok, active, jnp.where(drop_wrong, jnp.where(wrong, 0, active),
-                                                         jnp.where(add, active.at[new_p].set(new_sign),
-                                                                   active.at[j].set(0))))
-            nxt_p = jnp.where(keep_p, p, jnp.where(add, -1, new_p))
-            nxt_sign = jnp.where(keep_p, sign_p, new_sign)
-            nxt_t = jnp.where(keep_p, t_p, jnp.where(p >= 0, t_p, 0.0) + jnp.where(add, t_full, t_drop))
-            # z on the active bounds exactly: the active set _unscale reads (and differentiates) is this one
-            z = jnp.where(active > 0, qp_s.u, jnp.where(active < 0, qp_s.l, jnp.clip(Ax, qp_s.l, qp_s.u)))
-            return nxt_active, nxt_p, nxt_sign, nxt_t, (x, z, y), ok, ok | stuck, k + 1
-
+        Under ``vmap`` (any nesting) the passes run in a
+        :func:`~jaxcam.solvers.packed.packed_while_loop`: an infeasible
+        problem, which runs all the passes, does not make every problem of
+        the batch pay for them."""
+        eq = _equality_rows(qp_s)
         # a problem stopped at max_iter is polished too: the exact KKT point, if the
         # passes find one, is its solution (SOLVED); infeasible ones have none.
         # One given max_iter 0 is one the caller wants no work on (the planner's
         # QPs of an unreachable motion): it is not polished either
         tried = (state.status == Status.SOLVED) | ((state.status == Status.MAX_ITER) & (s.max_iter > 0))
-        at_u, at_l = state.z >= qp_s.u, state.z <= qp_s.l
-        active = jnp.where(eq | at_u, 1, jnp.where(at_l, -1, 0)).astype(jnp.int32)
-        first = (active, jnp.asarray(-1), jnp.asarray(1, jnp.int32), jnp.zeros((), dt), (state.x, state.z, state.y),
-                 jnp.asarray(False), jnp.asarray(False), jnp.zeros((), jnp.int32))
-        last = jax.lax.while_loop(lambda c: ~c[6] & (c[7] <= self.polish_passes) & tried, step, first)
-        (x, z, y), found = last[4], last[5]
-        prim, dual, _, _ = _residuals(qp_s, sc, x, z, y)
-        keep = found & tried
+        passes = self.polish_passes
+        last = packed_while_loop(lambda pr, c: _polish_running(c, pr, passes), _polish_pass,
+                                 _PolishProblem(qp_s, s.eps_polish, eq, tried), _polish_start(qp_s, eq, state))
+        prim, dual, _, _ = _residuals(qp_s, sc, last.x, last.z, last.y)
+        keep = last.found & tried
         pick = lambda new, old: jnp.where(keep, new, old)  # noqa: E731
-        return state._replace(x=pick(x, state.x), z=pick(z, state.z), y=pick(y, state.y),
+        return state._replace(x=pick(last.x, state.x), z=pick(last.z, state.z), y=pick(last.y, state.y),
                               prim_res=pick(prim, state.prim_res), dual_res=pick(dual, state.dual_res),
                               status=jnp.where(keep, Status.SOLVED, state.status).astype(jnp.int32), polished=keep)
 
     def _solve(self, qp: QP, s: ADMMSettings, init: QPSolution | None) -> QPSolution:
         qp_s, sc = self.scale(qp, s)
         state = self.init_state(qp_s, sc, s, init)
-        state = jax.lax.while_loop(
-            lambda st: st.status == Status.RUNNING, lambda st: self.update(qp_s, sc, s, st), state
-        )
+        state = packed_while_loop(lambda _, st: st.status == Status.RUNNING,
+                                  lambda d, st: self.update(*d, st), (qp_s, sc, s), state)
         if self.polish:
             state = self.polished(qp_s, sc, s, state)
         return _unscale(qp_s, state, sc)
@@ -518,6 +457,122 @@ class ADMM:
         if self.diff == "unroll":
             return self._solve_unrolled(qp, s, init)
         return _implicit_core(self, qp, s, init)
+
+
+# --- solution polishing: the active-set passes, one problem and a batch ------------
+
+
+def _equality_rows(qp_s: QP) -> jax.Array:
+    """Rows with l = u, as :func:`_fold_row_rho` finds them (one-sided rows: inf < inf is false)."""
+    return qp_s.u - qp_s.l < 1e-10 * (1.0 + jnp.abs(qp_s.u))
+
+
+class _PolishProblem(NamedTuple):
+    """What a polish pass reads: the scaled QP, its KKT tolerance, its equality
+    rows and whether it is polished at all."""
+
+    qp: QP
+    eps: jax.Array
+    eq: jax.Array
+    tried: jax.Array
+
+
+class _PolishCarry(NamedTuple):
+    """The active-set method's state between passes. ``active`` (m,) int32 as
+    :attr:`QPSolution.active`; ``p`` the row being added (-1: none), its sign
+    and its multiplier so far ``t_p``; the last solution on S (x, z, y);
+    ``found``: it is a KKT point; ``done``: found, or no step helps."""
+
+    active: jax.Array
+    p: jax.Array
+    sign_p: jax.Array
+    t_p: jax.Array
+    x: jax.Array
+    z: jax.Array
+    y: jax.Array
+    found: jax.Array
+    done: jax.Array
+    passes: jax.Array
+
+
+def _polish_start(qp_s: QP, eq, state: ADMMState) -> _PolishCarry:
+    """S from ADMM's iterate: the rows its z sits on a bound of (and the equalities)."""
+    at_u, at_l = state.z >= qp_s.u, state.z <= qp_s.l
+    active = jnp.where(eq | at_u, 1, jnp.where(at_l, -1, 0)).astype(jnp.int32)
+    return _PolishCarry(active, jnp.asarray(-1), jnp.asarray(1, jnp.int32), jnp.zeros((), qp_s.q.dtype),
+                        state.x, state.z, state.y, jnp.asarray(False), jnp.asarray(False), jnp.zeros((), jnp.int32))
+
+
+def _polish_running(c: _PolishCarry, pr: _PolishProblem, passes: int) -> jax.Array:
+    return ~c.done & (c.passes <= passes) & pr.tried
+
+
+def _polish_pass(pr: _PolishProblem, c: _PolishCarry) -> _PolishCarry:
+    """One pass of the polish (:meth:`ADMM.polished`) on one problem.
+
+    Solves the equality-constrained QP on the active set S exactly (the KKT
+    system of :func:`_kkt_solver`, regularised, with iterative refinement),
+    with the multiplier of the row p being added held, and mends S:
+
+    * rows whose duals have the wrong sign leave S (ADMM's set holds nearly
+      active rows that the exact solution does not);
+    * then, as the dual active-set method of Goldfarb and Idnani (Math. Prog.
+      27, 1983) does, the most violated row p is added: its multiplier grows
+      along the KKT direction, with S's multipliers kept non-negative (a row
+      whose multiplier reaches zero first leaves S and the step goes on),
+      until p's bound holds. The dual objective rises at every step, so no
+      set comes back (adding and dropping by sign alone cycled on the
+      planner's swing QPs)."""
+    qp_s, eq = pr.qp, pr.eq
+    A = qp_s.A
+    m = qp_s.l.shape[0]
+    dt = qp_s.q.dtype
+    active, p, sign_p, t_p = c.active, c.p, c.sign_p, c.t_p
+
+    def unit(i, sign):
+        return jnp.zeros(m, dt).at[i].set(sign)
+
+    solve = _kkt_solver(qp_s, active)
+    b = jnp.where(active > 0, qp_s.u, jnp.where(active < 0, qp_s.l, 0.0))
+    # the solution on S with row p's multiplier t_p held (p < 0: none)
+    held = jnp.where(p >= 0, t_p, 0.0) * A.rmv(unit(jnp.maximum(p, 0), sign_p))
+    x, y = solve(-qp_s.q - held, b)
+    Ax = A.mv(x)
+    tol_p = pr.eps * (1.0 + _inf_norm(Ax))
+    tol_d = pr.eps * (1.0 + _inf_norm(y))
+    u = jnp.where(active != 0, active * y, 0.0)  # S's multipliers, >= 0 when right
+    wrong = ~eq & (active != 0) & (u < -tol_d)
+    violation = jnp.where(active == 0, jnp.maximum(Ax - qp_s.u, qp_s.l - Ax), 0.0)
+    worst = jnp.argmax(violation)
+    ok = ((p < 0) & ~jnp.any(wrong) & (violation[worst] <= tol_p)
+          & jnp.all(jnp.isfinite(x)) & jnp.all(jnp.isfinite(y)))
+    # no row being added and some of the wrong sign: drop them; else add p (chosen now or before)
+    drop_wrong = (p < 0) & jnp.any(wrong)
+    new_p = jnp.where(p >= 0, p, worst)
+    new_sign = jnp.where(p >= 0, sign_p, jnp.where(Ax[worst] > qp_s.u[worst], 1, -1))
+    # the step along p's multiplier t: x + t dx, S's multipliers u + t du
+    n_p = A.rmv(unit(new_p, new_sign))
+    dx, dy = solve(-n_p, jnp.zeros(m, dt))
+    du = jnp.where(active != 0, active * dy, 0.0)
+    slope = n_p @ dx  # d g_p / dt = -dx' P dx <= 0
+    g_p = new_sign * (Ax[new_p] - jnp.where(new_sign > 0, qp_s.u[new_p], qp_s.l[new_p]))
+    t_full = jnp.where(slope < 0, g_p / -jnp.where(slope < 0, slope, -1.0), jnp.inf)
+    blocking = ~eq & (active != 0) & (du < 0)
+    ratios = jnp.where(blocking, jnp.maximum(u, 0.0) / -jnp.where(blocking, du, -1.0), jnp.inf)
+    j = jnp.argmin(ratios)
+    t_drop = ratios[j]
+    add = t_full <= t_drop
+    stuck = ~drop_wrong & ~ok & ~jnp.isfinite(t_full) & ~jnp.isfinite(t_drop)  # no step helps: infeasible
+    keep_p = ok | drop_wrong
+    nxt_active = jnp.where(ok, active, jnp.where(drop_wrong, jnp.where(wrong, 0, active),
+                                                 jnp.where(add, active.at[new_p].set(new_sign),
+                                                           active.at[j].set(0))))
+    nxt_p = jnp.where(keep_p, p, jnp.where(add, -1, new_p))
+    nxt_sign = jnp.where(keep_p, sign_p, new_sign)
+    nxt_t = jnp.where(keep_p, t_p, jnp.where(p >= 0, t_p, 0.0) + jnp.where(add, t_full, t_drop))
+    # z on the active bounds exactly: the active set _unscale reads (and differentiates) is this one
+    z = jnp.where(active > 0, qp_s.u, jnp.where(active < 0, qp_s.l, jnp.clip(Ax, qp_s.l, qp_s.u)))
+    return _PolishCarry(nxt_active, nxt_p, nxt_sign, nxt_t, x, z, y, ok, ok | stuck, c.passes + 1)
 
 
 def _unscale(qp_s: QP, state: ADMMState, sc: Scaling) -> QPSolution:
