@@ -653,14 +653,15 @@ def _kkt_solver(qp: QP, active, delta=1e-8, refine=8):
 
     def solve(rx, ry):
         ry = jnp.where(active, ry, 0.0)
-        w = reg_solve(rx, ry)
 
         def body(_, w):
             kx, ky = exact_mul(*w)
             cx, cy = reg_solve(rx - kx, ry - ky)
             return w[0] + cx, w[1] + cy
 
-        return jax.lax.fori_loop(0, refine, body, w)
+        # from w = 0 the first pass is the regularised solve itself, then ``refine``
+        # refinements (one copy of reg_solve in the program: a smaller compile)
+        return jax.lax.fori_loop(0, refine + 1, body, (jnp.zeros_like(rx), jnp.zeros_like(ry)))
 
     return solve
 

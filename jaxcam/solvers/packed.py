@@ -14,8 +14,9 @@ the batch's members, flattened: at full width N while more than N / ``PACK``
 members are running, then on those alone, packed into a batch of width
 N / ``PACK`` (finished members fill it up and stay as they are), and puts
 them back. Each member goes through the same iterations as in the plain
-vmapped loop, so the results are the same; only the work on finished
-members is saved.
+vmapped loop, so the results are the same (tests/test_packed.py checks them
+bit for bit; XLA may round a narrower batch differently in the last bit);
+only the work on finished members is saved.
 """
 
 from __future__ import annotations
