@@ -667,16 +667,14 @@ def by_difficulty(cfg: SweepConfig, method: str, points: list, level: int, rows:
     return [points[k] for k in order]
 
 
-def _refine_tasks(cfg: SweepConfig, parts: Path, rows: list[dict] | None = None,
-                  methods: tuple[str, ...] | None = None) -> dict[str, list]:
-    """Per method (of ``methods``, default all), the missing tasks of its next
-    refinement level (none: the method's refinement is done), its points
-    :func:`by_difficulty`; ``rows``: :func:`read_parts` of the refinement's
-    parts, when the caller has them."""
+def _refine_tasks(cfg: SweepConfig, parts: Path, rows: list[dict] | None = None) -> dict[str, list]:
+    """Per method, the missing tasks of its next refinement level (empty: the method's
+    refinement is done), its points :func:`by_difficulty`; ``rows``: :func:`read_parts`
+    of the refinement's parts, when the caller has them."""
     rows = read_parts(parts, "part_r*.csv") if rows is None else rows
     labels = _labels_of(cfg, rows)
     by_method = {}
-    for m in cfg.methods if methods is None else methods:
+    for m in cfg.methods:
         nxt = refine.schedule(cfg.refine_shape(), cfg.refine_stride, labels[m])
         if nxt is None:
             continue
@@ -769,55 +767,11 @@ def run_sweep(cfg: SweepConfig, out: str | os.PathLike, resume: bool = False, pr
         futures = [pool.submit(compute_part, cfg, idx, m, path) for idx, m, path in tasks]
         try:
             for f in cf.as_completed(futures):
-                finished(f)
-        except BaseException:
-            pool.shutdown(wait=True, cancel_futures=True)  # running tasks finish and are written
-            raise
-
-    def finished(f):
-        _, k, _, dt_compile = f.result()
-        stats["compile"] = max(stats["compile"], dt_compile)  # the workers compile side by side
-        stats["plans"] += k
-        if bar is not None:
-            bar.update(k)
-
-    def run_levels(pool, budget):
-        """The refinement in a pool: each method's next level goes to the workers as
-        soon as its own level is done, not the other methods' (a level depends on
-        its method's coarser levels only), so that one method's tasks fill the
-        workers while another waits on its slowest task or its compile."""
-        import concurrent.futures as cf
-
-        running: dict = {}  # future -> method
-        left = {m: 0 for m in cfg.methods}  # tasks of the method's level still running
-
-        def submit_next(methods):
-            nonlocal budget
-            tasks = task_order(_refine_tasks(cfg, parts, methods=tuple(methods)))
-            if budget is not None:
-                tasks, budget = tasks[:budget], budget - min(budget, len(tasks))
-            if bar is not None and tasks:
-                bar.total = bar.total + sum(len(idx) for idx, _, _ in tasks)
-                bar.refresh()
-            for idx, m, path in tasks:
-                running[pool.submit(compute_part, cfg, idx, m, path)] = m
-                left[m] += 1
-
-        if bar is not None:
-            bar.total = bar.n
-        submit_next(cfg.methods)
-        try:
-            while running:
-                done, _ = cf.wait(list(running), return_when=cf.FIRST_COMPLETED)
-                ready = []
-                for f in done:
-                    m = running.pop(f)
-                    finished(f)
-                    left[m] -= 1
-                    if left[m] == 0:
-                        ready.append(m)
-                if ready and (budget is None or budget > 0):
-                    submit_next(ready)
+                _, k, _, dt_compile = f.result()
+                stats["compile"] = max(stats["compile"], dt_compile)  # the workers compile side by side
+                stats["plans"] += k
+                if bar is not None:
+                    bar.update(k)
         except BaseException:
             pool.shutdown(wait=True, cancel_futures=True)  # running tasks finish and are written
             raise
@@ -826,8 +780,6 @@ def run_sweep(cfg: SweepConfig, out: str | os.PathLike, resume: bool = False, pr
         pool = stack.enter_context(worker_pool(workers)) if workers > 1 else None
         if todo is not None:
             run_tasks(todo, pool)
-        elif pool is not None:
-            run_levels(pool, max_chunks)
         else:
             budget = max_chunks
             while budget is None or budget > 0:

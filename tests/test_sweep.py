@@ -213,42 +213,6 @@ def test_refined_sweep_matches_brute_force_and_resumes(straight):
     assert cli.main(["plot", str(tmp / "grid_refined")]) == 0  # inferred tiles drawn apart
 
 
-def test_refined_sweep_over_a_pool_gives_the_sequential_table(straight, monkeypatch):
-    """With workers, each method's next refinement level goes to the pool as soon
-    as that method's level is done (the other method's tasks still running): the
-    table is the sequential one, also interrupted and resumed. A one-thread
-    pool stands in for the worker processes: the same submit and futures, so
-    the scheduling, not the parallelism (two chunk executables running at once
-    in one process hung XLA:CPU here; the processes themselves:
-    test_worker_processes_write_the_same_table)."""
-    import concurrent.futures as cf
-    import contextlib
-
-    from jaxcam import sweep
-
-    tmp, _, _, _ = straight
-    grid = {"step_length": {"start": 0.1, "stop": 0.9, "num": 5}, "step_duration": {"start": 0.6, "stop": 1.0, "num": 3},
-            "ds_share": 0.22}
-    cfg = load_sweep(_write(tmp, "grid_pool", points=None, grid=grid, refine={"stride": 2}))
-    seq = run_sweep(cfg, tmp / "pool_seq", progress=False)
-    submitted = []
-
-    @contextlib.contextmanager
-    def threads(n):
-        with cf.ThreadPoolExecutor(1) as pool:
-            submit = pool.submit
-            pool.submit = lambda fn, *a: submitted.append(a[2]) or submit(fn, *a)  # noqa: E731  (a[2]: the method)
-            yield pool
-
-    monkeypatch.setattr(sweep, "worker_pool", threads)
-    first = run_sweep(cfg, tmp / "pool", progress=False, workers=2, max_chunks=3)
-    assert not first["complete"] and len(submitted) == 3
-    done = run_sweep(cfg, tmp / "pool", resume=True, progress=False, workers=2)
-    assert done["complete"] and seq["complete"] and done["evaluated"] == seq["evaluated"]
-    assert _results(read_table(tmp / "pool" / "table.csv")) == _results(read_table(tmp / "pool_seq" / "table.csv"))
-    assert set(submitted) == {"baseline", "cam"}
-
-
 def test_grid_expansion_and_derived_timings(tmp_path):
     p = _write(tmp_path, "grid", points=None)
     cfg_d = yaml.safe_load(p.read_text())
