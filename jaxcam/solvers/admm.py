@@ -415,7 +415,7 @@ class ADMM:
         # QPs of an unreachable motion): it is not polished either
         tried = (state.status == Status.SOLVED) | ((state.status == Status.MAX_ITER) & (s.max_iter > 0))
         passes = self.polish_passes
-        last = packed_while_loop(lambda pr, c: _polish_running(c, pr, passes), _polish_pass,
+        last = packed_while_loop(lambda pr, c: _polish_running(pr, c, passes), _polish_pass,
                                  _PolishProblem(qp_s, s.eps_polish, eq, tried), _polish_start(qp_s, eq, state))
         prim, dual, _, _ = _residuals(qp_s, sc, last.x, last.z, last.y)
         keep = last.found & tried
@@ -459,11 +459,12 @@ class ADMM:
         return _implicit_core(self, qp, s, init)
 
 
-# --- solution polishing: the active-set passes, one problem and a batch ------------
+# --- solution polishing: the active-set passes ----------------------------------------
 
 
 def _equality_rows(qp_s: QP) -> jax.Array:
-    """Rows with l = u, as :func:`_fold_row_rho` finds them (one-sided rows: inf < inf is false)."""
+    """Rows with l = u (one-sided rows: inf < inf is false): the equality rows of
+    :func:`_fold_row_rho`'s rho and of the polish's active set."""
     return qp_s.u - qp_s.l < 1e-10 * (1.0 + jnp.abs(qp_s.u))
 
 
@@ -503,7 +504,7 @@ def _polish_start(qp_s: QP, eq, state: ADMMState) -> _PolishCarry:
                         state.x, state.z, state.y, jnp.asarray(False), jnp.asarray(False), jnp.zeros((), jnp.int32))
 
 
-def _polish_running(c: _PolishCarry, pr: _PolishProblem, passes: int) -> jax.Array:
+def _polish_running(pr: _PolishProblem, c: _PolishCarry, passes: int) -> jax.Array:
     return ~c.done & (c.passes <= passes) & pr.tried
 
 
