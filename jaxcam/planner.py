@@ -543,11 +543,27 @@ def _interior(W: jax.Array) -> jax.Array:
     return W[:, swing.interior_mask(W.shape[1] // 3)].reshape(W.shape[0], -1)
 
 
+def iteration0_reachable(model: PlannerModel, p: gait.GaitParams, st: gait.GaitStructure, cold: PlanStart,
+                         midpoints: bool, alive: jax.Array) -> jax.Array:
+    """Whether the IK reaches Algorithm 1's iteration 0 (the 3D-DCM baseline's
+    plan, no offsets, the Section III swing ``cold``) at the samples its first
+    iteration checks: the waypoints, and with ``midpoints`` (static) the
+    single-support midpoints too. The same IK scan as that iteration's, so the
+    same answer; it gives up at the first unreachable sample (``alive``,
+    traced; False: nothing is solved and the answer is meaningless)."""
+    plan = dcm.plan_dcm(p, st, cold.delta_e_xy)
+    if midpoints:
+        dyn, mid = waypoint_and_midpoint_dynamics(model, p, st, plan, cold.W, alive=alive)
+        return jnp.all(dyn.ik_converged) & jnp.all(mid.ik_converged)
+    return jnp.all(waypoint_dynamics(model, p, st, plan, cold.W, alive=alive).ik_converged)
+
+
 def plan_cam(model: PlannerModel, p: gait.GaitParams, st: gait.GaitStructure, method: str = "cam",
              settings: PlannerSettings | None = None, max_iter: int = 5, n_sw: int = 5,
              cam_ref: jax.Array | None = None, cam_rate_ref: jax.Array | None = None,
              midpoints: bool = True, limit_scale: jax.Array | None = None, start: PlanStart | None = None,
-             give_up: bool = False, active: jax.Array | None = None) -> CAMPlan:
+             give_up: bool = False, active: jax.Array | None = None,
+             check_start: jax.Array | bool = True) -> CAMPlan:
     """Algorithm 1 (lines 8-21) for one gait; ``method`` in METHODS (static).
 
     ``midpoints`` (static): the swing QP's joint and Cartesian limits at the
@@ -560,7 +576,15 @@ def plan_cam(model: PlannerModel, p: gait.GaitParams, st: gait.GaitStructure, me
     velocity (row 0) and acceleration (row 1) bounds, default ones;
     ``start``: where the loop starts (:class:`PlanStart`; default
     ``PlanStart.cold``, iteration 0; a converged plan's is a warm start, the
-    fixed point is the same to the tolerance). ``give_up`` (static): the final
+    fixed point is the same to the tolerance). Algorithm 1 begins at
+    iteration 0, the baseline's plan, and a gait whose iteration 0 the IK
+    cannot reach is unreachable (its loop stops there): so a gait given a
+    ``start`` is first checked there (:func:`iteration0_reachable`) and,
+    where unreachable, planned from the cold start, which makes it
+    unreachable whatever its start (a neighbour's state can reach plans its
+    iteration 0 cannot). ``check_start`` (traced bool) False skips that
+    check where the caller knows the answer (a cold ``start``, or a later
+    round from a plan of this gait that was reached). ``give_up`` (static): the final
     plan's IK stops at its first unreachable waypoint (:func:`dynamics_along`'s
     ``alive``; the sweep's: the plan is unreachable whatever the rest is); the
     iterations' IK always does, an iteration that fails is discarded.
@@ -619,7 +643,13 @@ def plan_cam(model: PlannerModel, p: gait.GaitParams, st: gait.GaitStructure, me
         return jnp.max(jnp.abs(a[1] - b[1]))
 
     fp = FixedPointIteration(T, max_iter=n_iter, distance=distance, keep_history=True, pass_active=True)
-    start = PlanStart.cold(model, p, st, n_sw, midpoints) if start is None else start
+    cold = PlanStart.cold(model, p, st, n_sw, midpoints)
+    if start is None:
+        start = cold
+    elif n_iter > 0 and check_start is not False:  # a static False compiles no check
+        check = jnp.asarray(check_start) & (True if active is None else active)
+        ok = iteration0_reachable(model, p, st, cold, use_swing and midpoints, alive=check) | ~check
+        start = jax.tree_util.tree_map(lambda w, c: jnp.where(ok, w, c), start, cold)
     res = fp.run(tuple(start), None, s.tol, active)
     delta, W, qp_last = res.x
     plan = dcm.plan_dcm(p, st, delta)

@@ -292,15 +292,17 @@ def gait_batch(st: gait.GaitStructure, base: dict, rows: list[dict]) -> gait.Gai
 
 def plan_gaits(model: planner.PlannerModel, p: gait.GaitParams, st: gait.GaitStructure, method: str,
                settings: planner.PlannerSettings, max_iter: int, per_interval: int, batched: bool = False,
-               start: planner.PlanStart | None = None):
+               start: planner.PlanStart | None = None, continued: jax.Array | bool = True):
     """Algorithm 1 for one gait (a chunk with ``batched``), the limits held at the
     ``per_interval`` dense samples (:func:`jaxcam.validate.plan_within_limits`),
-    from ``start`` (default cold): (plan, dense motion). The dense IK of an
+    from ``start`` (default cold; ``continued`` False where it is cold, so
+    that its iteration 0 is not checked twice, :func:`jaxcam.planner.plan_cam`):
+    (plan, dense motion). The dense IK of an
     unreachable gait gives up (``give_up``): its reason is ``ik_unreachable``
     whatever the rest of its motion is."""
     return validate.plan_within_limits(model, p, st, method, settings, max_iter,
                                        lambda p, cp: validate.interval_times(cp.plan.t, per_interval),
-                                       batched=batched, start=start, give_up=True)
+                                       batched=batched, start=start, give_up=True, check_start=continued)
 
 
 def continued_starts(model: planner.PlannerModel, pb: gait.GaitParams, st: gait.GaitStructure,
@@ -390,7 +392,7 @@ def chunk_fn(robot_name: str, st: gait.GaitStructure, method: str, cfg: SweepCon
         def chunk(pb, settings, margin, neighbour, has):
             start = continued_starts(model, pb, st, neighbour, has) if method != "baseline" else None
             cp, m = plan_gaits(model, pb, st, method, settings, cfg.max_iter, cfg.per_interval, batched=True,
-                               start=start)
+                               start=start, continued=has)
             out = jax.vmap(lambda p, cp, m: verdict(model, p, st, method, settings, cp, m, half, margin))(pb, cp, m)
             return out, jax.vmap(lambda p, cp: planner.PlanStart.of(cp).relative(p, st))(pb, cp)
 

@@ -210,7 +210,8 @@ def limit_overshoot(model: PlannerModel, p: gait.GaitParams, st: gait.GaitStruct
 def plan_within_limits(model: PlannerModel, p: gait.GaitParams, st: gait.GaitStructure, method: str,
                        s: planner.PlannerSettings, max_iter: int, times_of, midpoints: bool = True,
                        batched: bool = False, rounds: int = 2,
-                       start: planner.PlanStart | None = None, give_up: bool = False) -> tuple[CAMPlan, DenseMotion]:
+                       start: planner.PlanStart | None = None, give_up: bool = False,
+                       check_start: jax.Array | bool = True) -> tuple[CAMPlan, DenseMotion]:
     """Algorithm 1 and its dense motion at ``times_of(p, cp)``, with the joint limits
     held at every dense sample, not only at the swing QP's.
 
@@ -223,7 +224,10 @@ def plan_within_limits(model: PlannerModel, p: gait.GaitParams, st: gait.GaitStr
     leading batch axis (the sweep's chunks), and a further round runs only
     when some member needs it. ``start``: where the first round starts
     (:class:`jaxcam.planner.PlanStart`, batched with ``p``; default the cold
-    start), the later rounds from the last round's plan. ``give_up``: the final
+    start), the later rounds from the last round's plan; ``check_start``
+    (traced, batched with ``p``): the first round checks that the gait's
+    iteration 0 is reachable (:func:`jaxcam.planner.plan_cam`), the later
+    ones need not (their start is a plan of this gait that was). ``give_up``: the final
     plan's and the dense motion's IK stop at their first unreachable sample
     (:func:`jaxcam.planner.plan_cam`, :func:`dense_motion`; the sweep's)."""
     vm = jax.vmap if batched else (lambda f: f)
@@ -232,19 +236,23 @@ def plan_within_limits(model: PlannerModel, p: gait.GaitParams, st: gait.GaitStr
     # re-plan is inactive in it (plan_cam's ``active``), so it holds no one's loops
     skip = batched and give_up
 
-    def plan_dense(p, scale, start, need):
+    def plan_dense(p, scale, start, need, check):
         on = need if skip else None
         cp = planner.plan_cam(model, p, st, method=method, settings=s, max_iter=max_iter, midpoints=midpoints,
-                              limit_scale=scale, start=start, give_up=give_up, active=on)
+                              limit_scale=scale, start=start, give_up=give_up, active=on,
+                              check_start=check if checks else False)
         return cp, dense_motion(model, p, st, cp, times_of(p, cp), give_up, on)
 
     planned = jax.jit(vm(plan_dense))  # traced once: for the loop's initial shapes and in its body
-    start = vm(lambda p: planner.PlanStart.cold(model, p, st, midpoints=midpoints))(p) if start is None else start
+    if start is None:  # cold: iteration 0 is where it starts, nothing to check
+        start, check_start = vm(lambda p: planner.PlanStart.cold(model, p, st, midpoints=midpoints))(p), False
+    checks = check_start is not False  # static: no check is compiled where none can be asked
     n_leg = model.leg_dofs.shape[0] // 2
     ones = jnp.ones(start.delta_e_xy.shape[:-2] + (st.n_steps, 2, n_leg), start.W.dtype)
     need0 = jnp.ones(ones.shape[:-3], bool)
+    check0 = jnp.broadcast_to(jnp.asarray(check_start), need0.shape)
     if method not in ("swing", "cam"):  # no swing QP: nothing to hold
-        return planned(p, ones, start, need0)
+        return planned(p, ones, start, need0, check0)
 
     def pick(take, a, b):
         return jax.tree_util.tree_map(lambda x, y: jnp.where(take.reshape(take.shape + (1,) * (x.ndim - take.ndim)),
@@ -252,7 +260,7 @@ def plan_within_limits(model: PlannerModel, p: gait.GaitParams, st: gait.GaitStr
 
     def body(c):
         r, start, scale, cp, m, need, its = c
-        cp_n, m_n = planned(p, scale, start, need)
+        cp_n, m_n = planned(p, scale, start, need, check0 & (r == 0))
         cp, m = pick(need, (cp_n, m_n), (cp, m))
         its = its + jnp.where(need, cp_n.iterations, 0)
         over = vm(lambda p, m: limit_overshoot(model, p, st, m, s))(p, m)
@@ -262,7 +270,7 @@ def plan_within_limits(model: PlannerModel, p: gait.GaitParams, st: gait.GaitStr
         scale = jnp.where(bad, scale * LIMIT_SAFETY / jnp.where(bad, over, 1.0), scale)
         return r + 1, planner.PlanStart.of(cp), scale, cp, m, need, its
 
-    shapes = jax.eval_shape(planned, p, ones, start, need0)
+    shapes = jax.eval_shape(planned, p, ones, start, need0, check0)
     cp0, m0 = jax.tree_util.tree_map(lambda a: jnp.zeros(a.shape, a.dtype), shapes)
     c0 = (0, start, ones, cp0, m0, need0, jnp.zeros(ones.shape[:-3], jnp.int32))
     _, _, _, cp, m, _, its = jax.lax.while_loop(lambda c: jnp.any(c[5]), body, c0)

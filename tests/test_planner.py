@@ -300,13 +300,15 @@ def accel_limited(talos):
     """0.3 m steps in 0.7 s under an acceleration limit of 30 rad/s^2 (a robot
     YAML's per-joint number; Talos' own limits, derived from its efforts, are
     far above): the model, the gait and Algorithm 1 with both switches, its
-    start a traced argument (one compile for cold and continued starts)."""
+    start and whether to check its iteration 0 traced arguments (one compile
+    for cold and continued starts)."""
     model = planner.planner_model(talos)
     model = model._replace(qdd_max=jnp.full_like(model.qdd_max, 30.0))
     p = gait.make_params(ST, step_length=0.3, t_ss=0.7, t_ds=0.2, t_settle=0.6, com_height=0.82)
-    run = jax.jit(lambda p, start: planner.plan_cam(model, p, ST, method="cam", max_iter=10, start=start))
+    run = jax.jit(lambda p, start, check=True: planner.plan_cam(model, p, ST, method="cam", max_iter=10, start=start,
+                                                                check_start=check))
     cold = lambda p: planner.PlanStart.cold(model, p, ST)  # noqa: E731
-    return model, p, run, cold, run(p, cold(p))
+    return model, p, run, cold, run(p, cold(p), True)
 
 
 def test_cam_aware_plan_meets_the_acceleration_limit_and_the_cop(accel_limited):
@@ -351,8 +353,8 @@ def test_continued_fixed_point_is_the_cold_one_to_the_tolerance(accel_limited):
     start decides, and the two plans were 2.7e-4 m apart."""
     model, p, run, cold, cam = accel_limited
     q = gait.make_params(ST, step_length=0.31, t_ss=0.71, t_ds=0.2, t_settle=0.6, com_height=0.82)
-    c = run(q, cold(q))
-    w = run(q, planner.PlanStart.of(cam).relative(p, ST).at(q, ST))
+    c = run(q, cold(q), True)
+    w = run(q, planner.PlanStart.of(cam).relative(p, ST).at(q, ST), True)
     assert bool(c.converged) and bool(w.converged)
     assert np.all(np.asarray(c.qp.polished)) and np.all(np.asarray(w.qp.polished))
     d = np.asarray(c.delta)[: int(c.iterations)]
@@ -363,3 +365,22 @@ def test_continued_fixed_point_is_the_cold_one_to_the_tolerance(accel_limited):
     assert np.max(np.abs(np.asarray(w.delta_e_xy - c.delta_e_xy))) <= bound
     assert int(w.iterations) < int(c.iterations)
     assert np.max(np.abs(np.asarray(w.W - c.W))) < 1e-3  # the swing too, to a millimetre
+
+
+def test_a_gait_whose_iteration_0_is_out_of_reach_is_unreachable_whatever_its_start(accel_limited):
+    """Algorithm 1 begins at iteration 0, the baseline's plan; where the IK
+    cannot reach it the loop stops and the gait is unreachable. A 0.9 m step
+    started from the 0.3 m gait's converged state is checked there first and
+    planned as from its cold start: the same plan, bit for bit, and
+    unreachable. Told not to check (``check_start`` False), it stays at the
+    state it was given, which is not the cold plan (so the check decides)."""
+    model, p, run, cold, cam = accel_limited
+    q = gait.make_params(ST, step_length=0.9, t_ss=0.7, t_ds=0.2, t_settle=0.6, com_height=0.82)
+    start = planner.PlanStart.of(cam).relative(p, ST).at(q, ST)
+    c, w, u = run(q, cold(q), True), run(q, start, True), run(q, start, False)
+    assert not bool(np.all(np.asarray(c.dyn.ik_converged))) and not bool(c.converged)
+    for a, b in zip(jax.tree_util.tree_leaves(w), jax.tree_util.tree_leaves(c)):
+        np.testing.assert_array_equal(a, b)
+    assert not bool(u.converged)
+    np.testing.assert_array_equal(u.delta_e_xy, start.delta_e_xy)
+    assert np.max(np.abs(np.asarray(u.delta_e_xy - c.delta_e_xy))) > 1e-3
