@@ -153,6 +153,12 @@ def make_params(structure: GaitStructure, **values: Any) -> GaitParams:
     Per-step fields accept a scalar (broadcast to every step) or a list of
     n_steps numbers. Raises ValueError naming the field and its allowed range.
     """
+    return GaitParams(**{k: jnp.asarray(v) for k, v in check_params(structure, **values).items()})
+
+
+def check_params(structure: GaitStructure, **values: Any) -> dict[str, np.ndarray]:
+    """:func:`make_params`' checks and values as host arrays, one per field (no
+    JAX arrays made: what a sweep runs on each of its thousands of rows)."""
     unknown = set(values) - set(DEFAULTS)
     if unknown:
         raise ValueError(f"{sorted(unknown)[0]}: unknown gait parameter (known: {', '.join(DEFAULTS)})")
@@ -177,8 +183,8 @@ def make_params(structure: GaitStructure, **values: Any) -> GaitParams:
         if np.any(bad):
             rng = f"[{lo}, {hi}]" if incl else f"({lo}, {hi}]"
             raise ValueError(f"{name}: {v!r} is outside the allowed range {rng}")
-        out[name] = jnp.asarray(arr)
-    return GaitParams(**out)
+        out[name] = arr
+    return out
 
 
 def load_gait(path: str | Path, overrides: dict[str, Any] | None = None) -> tuple[GaitStructure, GaitParams, dict]:

@@ -179,7 +179,7 @@ def _resolve_row(row: dict, base: dict, st: gait.GaitStructure, where: str) -> d
             raise SweepConfigError(f"{where}.ds_share: {share} is outside the allowed range [0, 1)")
         row["t_ss"], row["t_ds"] = T * (1.0 - share), T * share
     try:
-        gait.make_params(st, **(base | row))
+        gait.check_params(st, **(base | row))
     except ValueError as e:
         raise SweepConfigError(f"{where}: {e}") from e
     return {k: float(v) for k, v in row.items()}
@@ -283,8 +283,8 @@ def param_columns(cfg: SweepConfig) -> list[str]:
 
 def gait_batch(st: gait.GaitStructure, base: dict, rows: list[dict]) -> gait.GaitParams:
     """Stack the rows' GaitParams (host side, checked) into one batched pytree."""
-    ps = [gait.make_params(st, **(base | r)) for r in rows]
-    return jax.tree_util.tree_map(lambda *a: jnp.stack(a), *ps)
+    ps = [gait.check_params(st, **(base | r)) for r in rows]
+    return gait.GaitParams(**{k: jnp.asarray(np.stack([p[k] for p in ps])) for k in ps[0]})
 
 
 # --- per-gait evaluation (jittable, vmapped over a chunk) ----------------------

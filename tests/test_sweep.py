@@ -227,6 +227,21 @@ def test_grid_expansion_and_derived_timings(tmp_path):
     np.testing.assert_allclose([r["t_ss"] + r["t_ds"] for r in cfg.rows], [0.8, 1.0] * 3)
 
 
+@pytest.mark.parametrize("name", ["default", "full"])
+def test_shipped_sweep_files_are_refined_maps_at_the_full_resolution(name):
+    """The README's main job and the full map load, and both are refined grids
+    at full.yaml's spacing (5.5 mm x 8 ms, within a few per cent)."""
+    from pathlib import Path
+
+    cfg = load_sweep(Path(__file__).parents[1] / "configs" / "sweeps" / f"{name}.yaml")
+    assert cfg.refine_stride == 8 and cfg.methods == ("baseline", "cam")
+    L = np.unique([r["step_length"] for r in cfg.rows])
+    T = np.unique(np.round([r["t_ss"] + r["t_ds"] for r in cfg.rows], 12))
+    assert cfg.grid_shape[:2] == (L.size, T.size) and len(cfg.rows) == L.size * T.size
+    np.testing.assert_allclose(np.diff(L), 0.0055, rtol=0.02)
+    np.testing.assert_allclose(np.diff(T), 0.0080, rtol=0.03)
+
+
 def test_refined_levels_start_from_a_coarser_neighbour(straight):
     """Continuation in a refined sweep (refine.continuation, default true): a gait
     of level 1 starts Algorithm 1 from the converged state of the nearest gait

@@ -1,6 +1,9 @@
-# The README's main job: a small speed-feasibility map of Talos, 3D-DCM
-# baseline against the CAM-aware planner (Algorithm 1). 48 gaits x 2 methods,
-# a few minutes on two cores.   jaxcam sweep configs/sweeps/default.yaml
+# The README's main job: the speed-feasibility map of Talos, 3D-DCM baseline
+# against the CAM-aware planner (Algorithm 1), at full.yaml's resolution
+# (5.5 mm x 7.8 ms) over 0.10 to 0.45 m steps in 0.6 to 1.1 s: 65 x 65 =
+# 4,225 gaits x 2 methods, refined (each method plans every 8th gait on both
+# axes, then only the cells whose verdict changes; the rest inferred).
+#   jaxcam sweep configs/sweeps/default.yaml --out results/sweep_default [--resume]
 gait: ../gaits/sweep_walk.yaml   # relative to this file
 robot: talos
 methods: [baseline, cam]
@@ -13,6 +16,8 @@ limits:
   qd_scale: 1.0      # x the robot's joint velocity limits
   qdd_scale: 1.0     # x its joint acceleration limits (Talos publishes none: effort / M_jj, configs/robots/talos.yaml)
 grid:                # a product grid over gait-YAML keys (plus step_duration, ds_share)
-  step_length: {start: 0.10, stop: 0.45, num: 8}     # m
-  step_duration: {start: 0.6, stop: 1.1, num: 6}     # s, t_ss + t_ds
+  step_length: {start: 0.10, stop: 0.45, num: 65}    # m
+  step_duration: {start: 0.6, stop: 1.1, num: 65}    # s, t_ss + t_ds
   ds_share: 0.22                                      # t_ds / step_duration (0.2 / 0.9 as the paper)
+refine:
+  stride: 8          # the coarse lattice: every 8th gait on each axis (44 mm, 62 ms), 81 gaits
