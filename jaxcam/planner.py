@@ -548,14 +548,16 @@ def iteration0_reachable(model: PlannerModel, p: gait.GaitParams, st: gait.GaitS
     """Whether the IK reaches Algorithm 1's iteration 0 (the 3D-DCM baseline's
     plan, no offsets, the Section III swing ``cold``) at the samples its first
     iteration checks: the waypoints, and with ``midpoints`` (static) the
-    single-support midpoints too. The same IK scan as that iteration's, so the
-    same answer; it gives up at the first unreachable sample (``alive``,
-    traced; False: nothing is solved and the answer is meaningless)."""
+    single-support midpoints too. The same IK scan as that iteration's
+    (:func:`waypoint_and_midpoint_dynamics`, :func:`waypoint_dynamics`), so
+    the same answer, keeping only whether each sample converged; it gives up
+    at the first unreachable sample (``alive``, traced; False: nothing is
+    solved and the answer is meaningless)."""
     plan = dcm.plan_dcm(p, st, cold.delta_e_xy)
-    if midpoints:
-        dyn, mid = waypoint_and_midpoint_dynamics(model, p, st, plan, cold.W, alive=alive)
-        return jnp.all(dyn.ik_converged) & jnp.all(mid.ik_converged)
-    return jnp.all(waypoint_dynamics(model, p, st, plan, cold.W, alive=alive).ik_converged)
+    samples = dynamics_samples(st, plan) if midpoints else (plan.X, plan.Xd, plan.Xdd, plan.t)
+    ok = dynamics_along(model, p, st, cold.W, *samples, model.q_nominal, keep=lambda wd: wd.ik_converged,
+                        alive=alive)
+    return jnp.all(ok)
 
 
 def plan_cam(model: PlannerModel, p: gait.GaitParams, st: gait.GaitStructure, method: str = "cam",
