@@ -543,23 +543,6 @@ def _interior(W: jax.Array) -> jax.Array:
     return W[:, swing.interior_mask(W.shape[1] // 3)].reshape(W.shape[0], -1)
 
 
-def iteration0_reachable(model: PlannerModel, p: gait.GaitParams, st: gait.GaitStructure, cold: PlanStart,
-                         midpoints: bool, alive: jax.Array) -> jax.Array:
-    """Whether the IK reaches Algorithm 1's iteration 0 (the 3D-DCM baseline's
-    plan, no offsets, the Section III swing ``cold``) at the samples its first
-    iteration checks: the waypoints, and with ``midpoints`` (static) the
-    single-support midpoints too. The same IK scan as that iteration's
-    (:func:`waypoint_and_midpoint_dynamics`, :func:`waypoint_dynamics`), so
-    the same answer, keeping only whether each sample converged; it gives up
-    at the first unreachable sample (``alive``, traced; False: nothing is
-    solved and the answer is meaningless)."""
-    plan = dcm.plan_dcm(p, st, cold.delta_e_xy)
-    samples = dynamics_samples(st, plan) if midpoints else (plan.X, plan.Xd, plan.Xdd, plan.t)
-    ok = dynamics_along(model, p, st, cold.W, *samples, model.q_nominal, keep=lambda wd: wd.ik_converged,
-                        alive=alive)
-    return jnp.all(ok)
-
-
 def plan_cam(model: PlannerModel, p: gait.GaitParams, st: gait.GaitStructure, method: str = "cam",
              settings: PlannerSettings | None = None, max_iter: int = 5, n_sw: int = 5,
              cam_ref: jax.Array | None = None, cam_rate_ref: jax.Array | None = None,
@@ -580,13 +563,17 @@ def plan_cam(model: PlannerModel, p: gait.GaitParams, st: gait.GaitStructure, me
     ``PlanStart.cold``, iteration 0; a converged plan's is a warm start, the
     fixed point is the same to the tolerance). Algorithm 1 begins at
     iteration 0, the baseline's plan, and a gait whose iteration 0 the IK
-    cannot reach is unreachable (its loop stops there): so a gait given a
-    ``start`` is first checked there (:func:`iteration0_reachable`) and,
-    where unreachable, planned from the cold start, which makes it
-    unreachable whatever its start (a neighbour's state can reach plans its
-    iteration 0 cannot). ``check_start`` (traced bool) False skips that
-    check where the caller knows the answer (a cold ``start``, or a later
-    round from a plan of this gait that was reached). ``give_up`` (static): the final
+    cannot reach is unreachable (its loop stops there). So a gait given a
+    ``start`` is checked there first: the loop's first pass is the cold
+    start's IK alone (no QP), and only where that is reached does the loop
+    go on from ``start``; an unreachable one ends as its cold start does,
+    whatever its start (a neighbour's state can reach plans its iteration 0
+    cannot). That pass is not an iteration (not counted, not in the
+    history, not against ``max_iter``), and it is Algorithm 1's own first
+    pass, so the program holds one copy of it. ``check_start`` (traced
+    bool) False skips it where the caller knows the answer (a cold
+    ``start``, or a later round from a plan of this gait that was reached).
+    ``give_up`` (static): the final
     plan's IK stops at its first unreachable waypoint (:func:`dynamics_along`'s
     ``alive``; the sweep's: the plan is unreachable whatever the rest is); the
     iterations' IK always does, an iteration that fails is discarded.
@@ -610,7 +597,7 @@ def plan_cam(model: PlannerModel, p: gait.GaitParams, st: gait.GaitStructure, me
     scale = jnp.ones((st.n_steps, 2, n_leg)) if limit_scale is None else limit_scale
 
     def T(x, theta, on):
-        delta, W, warm = x
+        delta, W, warm, check, jumped = x
         plan = dcm.plan_dcm(p, st, delta)  # line 10 (and 20 for the previous offsets)
         # lines 11-14. An iteration whose IK fails somewhere is discarded (below), so its
         # scan gives up at the first failure (alive), and an iteration whose result is
@@ -625,7 +612,8 @@ def plan_cam(model: PlannerModel, p: gait.GaitParams, st: gait.GaitStructure, me
             # lines 15-18; each QP warm-started from its solution of the previous iteration.
             # A motion the IK cannot reach gives the QPs no model to solve: they get no
             # iterations, so an unreachable gait in a batch holds no one's loop.
-            s_k = s._replace(qp=s.qp._replace(max_iter=jnp.where(reached, s.qp.max_iter, 0)))
+            # The check of a given start (at the cold one) solves no QP either.
+            s_k = s._replace(qp=s.qp._replace(max_iter=jnp.where(reached & ~check, s.qp.max_iter, 0)))
             res, cam_rate = _swing_update(model, p, st, plan, dyn, mid, W, W0, s_k, cam_ref, cam_rate_ref, warm, scale)
             W_new, status, its, warm = res.W, res.qp.status, res.qp.iterations, res.qp
         else:
@@ -637,30 +625,41 @@ def plan_cam(model: PlannerModel, p: gait.GaitParams, st: gait.GaitStructure, me
         # unreachable: the iterate stays where it is, so the loop ends for this gait (the
         # plan is reported unreachable and not converged, below)
         keep = lambda new, old: jnp.where(reached, new, old)  # noqa: E731
-        return (keep(delta_new, delta), keep(W_new, W), warm), (cam_rate, status, its)
+        new = (keep(delta_new, delta), keep(W_new, W), warm)
+        go = check & reached  # the check passed: on from the given start
+        new = jax.tree_util.tree_map(lambda g, n: jnp.where(go, g, n), given, new)
+        return (*new, jnp.asarray(False), jumped | go), (cam_rate, status, its)
 
     def distance(a, b):  # line 21: on the offsets; on the swing when the offsets are off
-        if use_offsets:
-            return jnp.max(jnp.abs(a[0] - b[0]))
-        return jnp.max(jnp.abs(a[1] - b[1]))
+        d = jnp.max(jnp.abs(a[0] - b[0])) if use_offsets else jnp.max(jnp.abs(a[1] - b[1]))
+        return jnp.where(a[4] & ~b[4], jnp.inf, d)  # the check's pass converges nothing
 
-    fp = FixedPointIteration(T, max_iter=n_iter, distance=distance, keep_history=True, pass_active=True)
     cold = PlanStart.cold(model, p, st, n_sw, midpoints)
-    if start is None:
-        start = cold
-    elif n_iter > 0 and check_start is not False:  # a static False compiles no check
-        check = jnp.asarray(check_start) & (True if active is None else active)
-        ok = iteration0_reachable(model, p, st, cold, use_swing and midpoints, alive=check) | ~check
-        start = jax.tree_util.tree_map(lambda w, c: jnp.where(ok, w, c), start, cold)
-    res = fp.run(tuple(start), None, s.tol, active)
-    delta, W, qp_last = res.x
+    checks = start is not None and n_iter > 0 and check_start is not False  # a static False compiles none
+    given = tuple(cold if start is None else start)
+    if checks:
+        check0 = jnp.asarray(check_start) & (True if active is None else active)
+        x0 = jax.tree_util.tree_map(lambda c, g: jnp.where(check0, c, g), tuple(cold), given)
+    else:
+        check0, x0 = jnp.asarray(False), given
+    fp = FixedPointIteration(T, max_iter=n_iter + int(checks), distance=distance, keep_history=True,
+                             pass_active=True)
+    res = fp.run((*x0, check0, jnp.asarray(False)), None, s.tol, active,
+                 budget=n_iter + check0.astype(jnp.int32) if checks else None)
+    delta, W, qp_last, _, jumped = res.x
+
+    def iterations_only(h):
+        """The loop's per-pass history without the check's pass (the first, where it ran)."""
+        if not checks:
+            return h
+        return jnp.where(jumped.reshape((1,) * jnp.ndim(h)), h[1:], h[:-1])
     plan = dcm.plan_dcm(p, st, delta)
     alive = active if active is not None else (True if give_up else None)
     dyn = waypoint_dynamics(model, p, st, plan, W, alive=alive)
     cam_rate_model, status, its = res.aux
     if n_iter == 0:
         cam_rate_model = dyn.cam_rate
-    d_hist, W_hist, _ = res.history
+    d_hist, W_hist = (iterations_only(h) for h in res.history[:2])
     converged = res.converged & jnp.all(dyn.ik_converged)  # an unreachable plan is no fixed point
-    return CAMPlan(delta, W, plan, dyn, cam_rate_model, status, its, res.iterations, converged, res.delta,
-                   d_hist, W_hist, qp_last, scale)
+    return CAMPlan(delta, W, plan, dyn, cam_rate_model, status, its, res.iterations - jumped.astype(jnp.int32),
+                   converged, iterations_only(res.delta), d_hist, W_hist, qp_last, scale)

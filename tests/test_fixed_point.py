@@ -94,6 +94,27 @@ def test_inactive_steps_are_discarded_and_inactive_elements_do_nothing():
         FixedPointIteration(fun, diff="unroll", pass_active=True).run(x0[0], thetas[0], 1e-6, jnp.asarray(True))
 
 
+def test_budget_caps_each_element_and_is_refused_for_differentiated_runs():
+    """run(budget=k): element i stops after at most k_i iterations (the static
+    max_iter sizes the history), as a run with max_iter = k_i does; under vmap
+    each element keeps its own cap, with no recompile for new budgets."""
+    fp = FixedPointIteration(_contraction, max_iter=40)
+    x0, theta = jnp.zeros(4), jnp.array([0.3, -0.2, 1.0, 0.5])
+    budgets = jnp.array([3, 40, 7, 0])
+    run = jax.jit(jax.vmap(lambda x, th, b: fp.run(x, th, 1e-12, budget=b)))
+    vm = run(x0, theta, budgets)
+    for i, b in enumerate(np.asarray(budgets)):
+        alone = FixedPointIteration(_contraction, max_iter=int(b)).run(x0[i], theta[i], 1e-12)
+        assert int(vm.iterations[i]) == int(alone.iterations) == min(int(b), int(vm.iterations[1]))
+        np.testing.assert_allclose(vm.x[i], alone.x, rtol=0, atol=1e-15)
+        assert bool(vm.converged[i]) == bool(alone.converged)
+    assert vm.delta.shape == (4, 40)
+    run(x0, theta, jnp.array([1, 2, 3, 4]))
+    assert run._cache_size() == 1
+    with pytest.raises(ValueError, match="budget"):
+        FixedPointIteration(_contraction, max_iter=5, diff="unroll").run(x0[0], theta[0], 1e-6, budget=jnp.asarray(2))
+
+
 @pytest.mark.parametrize("diff", ["unroll", "implicit"])
 def test_gradient_of_the_fixed_point(diff):
     fp = FixedPointIteration(_contraction, max_iter=80, diff=diff)

@@ -82,8 +82,9 @@ class FixedPointIteration:
         shapes = jax.eval_shape(lambda x, th: self._call(fun, x, th, jnp.asarray(True)), x0, theta)[1]
         return jax.tree_util.tree_map(lambda s: jnp.zeros(s.shape, s.dtype), shapes)
 
-    def _loop(self, x0, theta, tol, active=None):
-        """while_loop version (forward only); ``active`` False: no iterations."""
+    def _loop(self, x0, theta, tol, active=None, budget=None):
+        """while_loop version (forward only); ``active`` False: no iterations;
+        ``budget`` (traced int): at most that many (and ``max_iter``)."""
         fun = jax.jit(self.fun)
         n = max(self.max_iter, 1)
         hist0 = jnp.full((n,), jnp.nan)
@@ -94,10 +95,11 @@ class FixedPointIteration:
                                     jax.tree_util.tree_map(lambda h: h[:0], xs0) if self.keep_history else None)
 
         on = jnp.asarray(True) if active is None else active
+        cap = self.max_iter if budget is None else jnp.minimum(budget, self.max_iter)
 
         def cond(c):
             _, _, it, done, _, _ = c
-            return (~done) & (it < self.max_iter) & on
+            return (~done) & (it < cap) & on
 
         def body(c):
             x, _, it, _, hist, xs = c
@@ -136,15 +138,18 @@ class FixedPointIteration:
         (x, aux, it, done), hist = jax.lax.scan(step, init, jnp.arange(self.max_iter))
         return FixedPointResult(x, aux, it, done, hist, None)
 
-    def run(self, x0, theta, tol=1e-6, active=None) -> FixedPointResult:
+    def run(self, x0, theta, tol=1e-6, active=None, budget=None) -> FixedPointResult:
         """Iterate from x0. ``active`` (traced bool, ``diff="none"`` only): where
         False, no iteration at all (x0 comes back, not converged): an element
-        of a vmapped batch whose result the caller discards."""
+        of a vmapped batch whose result the caller discards. ``budget``
+        (traced int, ``diff="none"`` only): this element's iteration cap, at
+        most the static ``max_iter`` (the history's length)."""
         tol = jnp.asarray(tol)
-        if active is not None:
+        if active is not None or budget is not None:
             if self.diff != "none":
-                raise ValueError(f"FixedPointIteration.run(active=...): only with diff='none', not {self.diff!r}")
-            return self._loop(x0, theta, tol, active)
+                raise ValueError(f"FixedPointIteration.run(active=..., budget=...): only with diff='none', "
+                                 f"not {self.diff!r}")
+            return self._loop(x0, theta, tol, active, budget)
         if self.diff == "unroll":
             return self._scan(x0, theta, tol)
         if self.diff == "implicit":
