@@ -1,6 +1,6 @@
 """Benchmark: the full sweep (configs/sweeps/full.yaml), brute force on a sample and refined in full.
 
-    python experiments/benchmarks/bench_sweep.py [--sample 128] [--refined] [--columns 0.6,0.9,1.2]
+    python experiments/benchmarks/bench_sweep.py [--sample 128 [--sample-runs]] [--refined] [--columns 0.6,0.9,1.2]
                                                  [--methods baseline,cam] [--workers 0] [--out results/bench_sweep] [--resume]
                                                  [--no-continuation] [--compare OTHER_OUT]
 
@@ -8,6 +8,9 @@
   gait planned (brute force) with the full config's settings and chunk size,
   both methods: steady-state gaits/s (compile apart), wall time, and the time
   the whole grid would take by brute force at that rate. 0 skips it.
+  ``--sample-runs``: the sample drawn as whole chunks instead, runs of
+  ``chunk`` consecutive grid gaits (as a brute-force sweep of the grid plans
+  them: neighbours share a chunk), N // chunk of them at random.
 * ``--refined``: the whole grid with its ``refine:`` block (the full-resolution
   frontier): wall time, gaits planned (``evaluated``) of ``grid_size``, the
   maximum feasible speed per method.
@@ -135,6 +138,7 @@ def main():
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--config", default="configs/sweeps/full.yaml")
     ap.add_argument("--sample", type=int, default=128)
+    ap.add_argument("--sample-runs", action="store_true", help="the sample as random runs of chunk consecutive gaits")
     ap.add_argument("--refined", action="store_true")
     ap.add_argument("--columns", default="", help="step durations (s) of brute-force columns, comma separated")
     ap.add_argument("--methods", default="", help="a subset of the config's methods, comma separated")
@@ -155,11 +159,17 @@ def main():
 
     if args.sample:
         rng = np.random.default_rng(0)
-        pick = np.sort(rng.choice(len(full.rows), size=min(args.sample, len(full.rows)), replace=False))
+        if args.sample_runs:
+            starts = np.arange(0, len(full.rows) - full.chunk + 1, full.chunk)  # whole runs only
+            runs = np.sort(rng.choice(starts, size=min(max(args.sample // full.chunk, 1), starts.size), replace=False))
+            pick = np.concatenate([np.arange(a, a + full.chunk) for a in runs])
+        else:
+            pick = np.sort(rng.choice(len(full.rows), size=min(args.sample, len(full.rows)), replace=False))
         s = _run(_sub_sweep(full, out, "sample", [full.rows[i] for i in pick]), args.workers, args.resume)
         rate = s["gaits_per_second"]
         report["brute_force_sample"] = {
-            "gaits": len(pick), "workers": s["workers"], "gaits_per_second": rate,
+            "gaits": len(pick), "drawn_as": "runs of chunk consecutive gaits" if args.sample_runs else "gaits",
+            "workers": s["workers"], "gaits_per_second": rate,
             "plans_per_second": s["plans_per_second"], "compile_seconds": s["compile_seconds"],
             "wall_seconds": s["bench_wall_seconds"],
             "full_grid_hours_at_this_rate": len(full.rows) / rate / 3600 if rate else None,
