@@ -236,6 +236,10 @@ def plan_within_limits(model: PlannerModel, p: gait.GaitParams, st: gait.GaitStr
     # re-plan is inactive in it (plan_cam's ``active``), so it holds no one's loops
     skip = batched and give_up
 
+    if start is None:  # cold: iteration 0 is where it starts, nothing to check
+        start, check_start = vm(lambda p: planner.PlanStart.cold(model, p, st, midpoints=midpoints))(p), False
+    checks = check_start is not False  # static: no check is compiled where none can be asked
+
     def plan_dense(p, scale, start, need, check):
         on = need if skip else None
         cp = planner.plan_cam(model, p, st, method=method, settings=s, max_iter=max_iter, midpoints=midpoints,
@@ -244,9 +248,6 @@ def plan_within_limits(model: PlannerModel, p: gait.GaitParams, st: gait.GaitStr
         return cp, dense_motion(model, p, st, cp, times_of(p, cp), give_up, on)
 
     planned = jax.jit(vm(plan_dense))  # traced once: for the loop's initial shapes and in its body
-    if start is None:  # cold: iteration 0 is where it starts, nothing to check
-        start, check_start = vm(lambda p: planner.PlanStart.cold(model, p, st, midpoints=midpoints))(p), False
-    checks = check_start is not False  # static: no check is compiled where none can be asked
     n_leg = model.leg_dofs.shape[0] // 2
     ones = jnp.ones(start.delta_e_xy.shape[:-2] + (st.n_steps, 2, n_leg), start.W.dtype)
     need0 = jnp.ones(ones.shape[:-3], bool)
