@@ -596,6 +596,10 @@ def plan_cam(model: PlannerModel, p: gait.GaitParams, st: gait.GaitStructure, me
     n_leg = model.leg_dofs.shape[0] // 2
     scale = jnp.ones((st.n_steps, 2, n_leg)) if limit_scale is None else limit_scale
 
+    cold = PlanStart.cold(model, p, st, n_sw, midpoints)
+    checks = start is not None and n_iter > 0 and check_start is not False  # a static False compiles none
+    given = tuple(cold if start is None else start)
+
     def T(x, theta, on):
         delta, W, warm, check, jumped = x
         plan = dcm.plan_dcm(p, st, delta)  # line 10 (and 20 for the previous offsets)
@@ -626,17 +630,16 @@ def plan_cam(model: PlannerModel, p: gait.GaitParams, st: gait.GaitStructure, me
         # plan is reported unreachable and not converged, below)
         keep = lambda new, old: jnp.where(reached, new, old)  # noqa: E731
         new = (keep(delta_new, delta), keep(W_new, W), warm)
-        go = check & reached  # the check passed: on from the given start
-        new = jax.tree_util.tree_map(lambda g, n: jnp.where(go, g, n), given, new)
-        return (*new, jnp.asarray(False), jumped | go), (cam_rate, status, its)
+        if checks:  # static: a loop with no check to make selects nothing
+            go = check & reached  # the check passed: on from the given start
+            new = jax.tree_util.tree_map(lambda g, n: jnp.where(go, g, n), given, new)
+            jumped = jumped | go
+        return (*new, jnp.asarray(False), jumped), (cam_rate, status, its)
 
     def distance(a, b):  # line 21: on the offsets; on the swing when the offsets are off
         d = jnp.max(jnp.abs(a[0] - b[0])) if use_offsets else jnp.max(jnp.abs(a[1] - b[1]))
         return jnp.where(a[4] & ~b[4], jnp.inf, d)  # the check's pass converges nothing
 
-    cold = PlanStart.cold(model, p, st, n_sw, midpoints)
-    checks = start is not None and n_iter > 0 and check_start is not False  # a static False compiles none
-    given = tuple(cold if start is None else start)
     if checks:
         check0 = jnp.asarray(check_start) & (True if active is None else active)
         x0 = jax.tree_util.tree_map(lambda c, g: jnp.where(check0, c, g), tuple(cold), given)
