@@ -45,6 +45,7 @@ from __future__ import annotations
 import contextlib
 import csv
 import dataclasses
+import functools
 import hashlib
 import itertools
 import json
@@ -126,6 +127,13 @@ class SweepConfig:
 
     def refine_shape(self) -> tuple[int, int]:
         return tuple(self.grid_shape[a] for a in self.refine_axes())
+
+    @functools.cached_property
+    def varied(self) -> tuple[str, ...]:
+        """The gait-YAML keys the sweep varies (t_ss and t_ds always), in
+        ``gait.DEFAULTS``' order: found once (every table row asks)."""
+        keys = {k for r in self.rows for k in r} | {"t_ss", "t_ds"}
+        return tuple(k for k in gait.DEFAULTS if k in keys)
 
     def resolved(self) -> dict:
         """What summary.json records (and what --resume compares)."""
@@ -276,9 +284,8 @@ def load_sweep(path: str | os.PathLike) -> SweepConfig:
 
 
 def param_columns(cfg: SweepConfig) -> list[str]:
-    """The gait-YAML keys the sweep varies (t_ss and t_ds always)."""
-    keys = {k for r in cfg.rows for k in r} | {"t_ss", "t_ds"}
-    return [k for k in gait.DEFAULTS if k in keys]
+    """The gait-YAML keys the sweep varies (:attr:`SweepConfig.varied`)."""
+    return list(cfg.varied)
 
 
 def gait_batch(st: gait.GaitStructure, base: dict, rows: list[dict]) -> gait.GaitParams:
