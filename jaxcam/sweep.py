@@ -611,15 +611,35 @@ def compute_part(cfg: SweepConfig, idx: list[int], method: str, path: str | os.P
     return method, len(idx), dt, compile_s
 
 
+METHOD_COST = {"baseline": 0, "ecmp": 1, "swing": 2, "cam": 3}
+"""The methods' cost order (Algorithm 1's loop the costliest; a method not named: as ``cam``)."""
+
+
+def _by_cost(methods) -> list[str]:
+    """``methods``, the costliest first."""
+    return sorted(methods, key=lambda m: -METHOD_COST.get(m, 3))
+
+
 def task_order(by_method: dict[str, list]) -> list:
     """Each method's tasks in the order workers take them: the first task of
     each method first, the costliest method (Algorithm 1's) ahead, so that
     the workers compile different methods side by side; then every task of
     the cheaper methods, which a worker finishes while the costly executable
     is still compiling elsewhere; then the rest of the costly ones."""
-    cost = {"baseline": 0, "ecmp": 1, "swing": 2, "cam": 3}
-    ms = [m for m in sorted(by_method, key=lambda m: -cost.get(m, 3)) if by_method[m]]
+    ms = [m for m in _by_cost(by_method) if by_method[m]]
     return [by_method[m][0] for m in ms] + [t for m in reversed(ms) for t in by_method[m][1:]]
+
+
+def next_method(queued: dict[str, list], running: dict[str, int], built: set) -> str | None:
+    """Which method's task a free worker gets (:func:`run_sweep`'s refinement over
+    workers): of the methods with tasks ``queued``, the costliest that it can
+    start at once, one whose executable is ``built`` (a task of it has
+    finished) or that no worker is ``running`` (it compiles it, side by side
+    with the others); only where none can start at once, the costliest (the
+    worker waits for the executable another is building). None: no task."""
+    live = [m for m in _by_cost(queued) if queued[m]]
+    now = [m for m in live if m in built or running.get(m, 0) == 0]
+    return (now or live)[0] if live else None
 
 
 def _labels_of(cfg: SweepConfig, rows: list[dict]) -> dict[str, dict[tuple[int, int], str]]:
@@ -676,14 +696,16 @@ def by_difficulty(cfg: SweepConfig, method: str, points: list, level: int, rows:
     return [points[k] for k in order]
 
 
-def _refine_tasks(cfg: SweepConfig, parts: Path, rows: list[dict] | None = None) -> dict[str, list]:
-    """Per method, the missing tasks of its next refinement level (empty: the method's
-    refinement is done), its points :func:`by_difficulty`; ``rows``: :func:`read_parts`
-    of the refinement's parts, when the caller has them."""
+def _refine_tasks(cfg: SweepConfig, parts: Path, rows: list[dict] | None = None,
+                  methods: tuple[str, ...] | None = None) -> dict[str, list]:
+    """Per method (of ``methods``, default all), the missing tasks of its next
+    refinement level (none: the method's refinement is done), its points
+    :func:`by_difficulty`; ``rows``: :func:`read_parts` of the refinement's
+    parts, when the caller has them."""
     rows = read_parts(parts, "part_r*.csv") if rows is None else rows
     labels = _labels_of(cfg, rows)
     by_method = {}
-    for m in cfg.methods:
+    for m in cfg.methods if methods is None else methods:
         nxt = refine.schedule(cfg.refine_shape(), cfg.refine_stride, labels[m])
         if nxt is None:
             continue
@@ -759,6 +781,13 @@ def run_sweep(cfg: SweepConfig, out: str | os.PathLike, resume: bool = False, pr
                         + (" (refined)" if todo is None else "") + (f" ({workers} workers)" if workers > 1 else ""))
     stats = {"plans": 0, "compile": 0.0, "compute": 0.0}
 
+    def finished(f):
+        _, k, _, dt_compile = f.result()
+        stats["compile"] = max(stats["compile"], dt_compile)  # the workers compile side by side
+        stats["plans"] += k
+        if bar is not None:
+            bar.update(k)
+
     def run_tasks(tasks, pool):
         if pool is None:
             if tasks:  # compile apart from the steady state (one compile per method: every chunk has one shape)
@@ -776,11 +805,61 @@ def run_sweep(cfg: SweepConfig, out: str | os.PathLike, resume: bool = False, pr
         futures = [pool.submit(compute_part, cfg, idx, m, path) for idx, m, path in tasks]
         try:
             for f in cf.as_completed(futures):
-                _, k, _, dt_compile = f.result()
-                stats["compile"] = max(stats["compile"], dt_compile)  # the workers compile side by side
-                stats["plans"] += k
-                if bar is not None:
-                    bar.update(k)
+                finished(f)
+        except BaseException:
+            pool.shutdown(wait=True, cancel_futures=True)  # running tasks finish and are written
+            raise
+
+    def run_levels(pool, n_workers, budget):
+        """The refinement in a pool of ``n_workers``. A level depends on its own
+        method's coarser levels only, so each method goes on to its next level
+        as soon as its own is done. The host holds one task per worker and,
+        when one finishes, gives that worker the next task of the costliest
+        method it can start at once: one whose executable is built (a task of
+        it has finished) or not yet being built elsewhere. So the workers
+        compile the methods side by side, the cheap method's levels fill the
+        time the costly one compiles (a worker handed a task whose executable
+        another is compiling would wait for it), and its short tasks fill the
+        costly levels' last minutes. The table is the sequential one: each
+        level's tasks are decided by the same parts."""
+        import concurrent.futures as cf
+
+        queued = {m: [] for m in cfg.methods}  # the method's level's tasks not yet handed out
+        left = {m: 0 for m in cfg.methods}  # ... handed out and not finished
+        built: set = set()  # methods of which a task has finished
+        running: dict = {}  # future -> method
+        refill = list(cfg.methods)  # methods whose next level is to be read from the parts
+
+        try:
+            while True:
+                if refill:
+                    new = _refine_tasks(cfg, parts, methods=tuple(refill))
+                    for m in refill:
+                        queued[m] = list(new.get(m, []))
+                    refill = []
+                    if bar is not None:
+                        waiting = [t for ts in queued.values() for t in ts] + list(running.values())
+                        bar.total = bar.n + sum(len(idx) for idx, _, _ in waiting)
+                        bar.refresh()
+                while len(running) < n_workers and (budget is None or budget > 0):
+                    m = next_method(queued, left, built)
+                    if m is None:
+                        break
+                    task = queued[m].pop(0)
+                    idx, _, path = task
+                    running[pool.submit(compute_part, cfg, idx, m, path)] = task
+                    left[m] += 1
+                    budget = None if budget is None else budget - 1
+                if not running:
+                    return
+                done, _ = cf.wait(list(running), return_when=cf.FIRST_COMPLETED)
+                for f in done:
+                    m = running.pop(f)[1]
+                    finished(f)
+                    built.add(m)
+                    left[m] -= 1
+                    if left[m] == 0 and not queued[m]:
+                        refill.append(m)
         except BaseException:
             pool.shutdown(wait=True, cancel_futures=True)  # running tasks finish and are written
             raise
@@ -789,6 +868,8 @@ def run_sweep(cfg: SweepConfig, out: str | os.PathLike, resume: bool = False, pr
         pool = stack.enter_context(worker_pool(workers)) if workers > 1 else None
         if todo is not None:
             run_tasks(todo, pool)
+        elif pool is not None:
+            run_levels(pool, workers, max_chunks)
         else:
             budget = max_chunks
             while budget is None or budget > 0:

@@ -213,6 +213,68 @@ def test_refined_sweep_matches_brute_force_and_resumes(straight):
     assert cli.main(["plot", str(tmp / "grid_refined")]) == 0  # inferred tiles drawn apart
 
 
+def test_refined_sweep_over_a_pool_gives_the_sequential_table(straight, monkeypatch):
+    """With workers, each method goes on to its next refinement level as soon as
+    its own level is done, a task handed out as a worker is free
+    (:func:`jaxcam.sweep.next_method`): the table is the sequential one, also
+    interrupted and resumed. A one-thread pool stands in for the worker processes: the same
+    submit and futures, so the scheduling, not the parallelism (two chunk
+    executables running at once in one process hung XLA:CPU here; the
+    processes themselves: test_worker_processes_write_the_same_table)."""
+    import concurrent.futures as cf
+    import contextlib
+
+    from jaxcam import sweep
+
+    tmp, _, _, _ = straight
+    grid = {"step_length": {"start": 0.1, "stop": 0.9, "num": 5}, "step_duration": {"start": 0.6, "stop": 1.0, "num": 3},
+            "ds_share": 0.22}
+    cfg = load_sweep(_write(tmp, "grid_pool", points=None, grid=grid, refine={"stride": 2}))
+    seq = run_sweep(cfg, tmp / "pool_seq", progress=False)
+    events = []
+
+    @contextlib.contextmanager
+    def threads(n):
+        with cf.ThreadPoolExecutor(1) as pool:
+            submit = pool.submit
+
+            def logged(fn, cfg, idx, m, path):
+                events.append(("submit", m))
+                return submit(lambda: (fn(cfg, idx, m, path), events.append(("done", m)))[0])
+
+            pool.submit = logged
+            yield pool
+
+    monkeypatch.setattr(sweep, "worker_pool", threads)
+    first = run_sweep(cfg, tmp / "pool", progress=False, workers=2, max_chunks=3)
+    assert not first["complete"]
+    assert [e for e in events if e[0] == "submit"] == [("submit", "cam"), ("submit", "baseline"), ("submit", "cam")]
+    assert events.index(("done", "cam")) < events.index(("submit", "cam"), 1)  # the second after the first's build
+    done = run_sweep(cfg, tmp / "pool", resume=True, progress=False, workers=2)
+    assert done["complete"] and seq["complete"] and done["evaluated"] == seq["evaluated"]
+    assert _results(read_table(tmp / "pool" / "table.csv")) == _results(read_table(tmp / "pool_seq" / "table.csv"))
+    assert {e[1] for e in events} == {"baseline", "cam"}
+
+
+def test_a_free_worker_gets_the_costliest_task_it_can_start_at_once():
+    """The refinement's dispatch rule (sweep.next_method) step by step, as two
+    workers meet it: the methods compile side by side; while one executable is
+    being built the other method's tasks go on; a method whose executable is
+    built goes first; a task that must wait is handed out only when nothing
+    else can start."""
+    from jaxcam.sweep import next_method
+
+    q = {"baseline": ["b1", "b2"], "cam": ["c1", "c2"]}
+    assert next_method(q, {}, set()) == "cam"  # the costliest first: the longest compile starts first
+    assert next_method(q, {"cam": 1}, set()) == "baseline"  # the other worker compiles the other method
+    assert next_method(q, {"cam": 1}, {"baseline"}) == "baseline"  # not a second worker waiting on cam's compile
+    assert next_method({"baseline": [], "cam": ["c2"]}, {"cam": 1}, {"baseline"}) == "cam"  # nothing else: wait
+    assert next_method(q, {"cam": 1, "baseline": 1}, {"baseline", "cam"}) == "cam"  # both built: the costly one
+    assert next_method({"baseline": ["b2"], "cam": []}, {"cam": 1}, {"cam"}) == "baseline"
+    assert next_method({"baseline": [], "cam": []}, {}, {"cam"}) is None
+    assert next_method({"swing": ["s"], "ecmp": ["e"], "baseline": ["b"]}, {"swing": 1, "ecmp": 1}, set()) == "baseline"
+
+
 def test_grid_expansion_and_derived_timings(tmp_path):
     p = _write(tmp_path, "grid", points=None)
     cfg_d = yaml.safe_load(p.read_text())
