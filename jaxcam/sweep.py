@@ -324,11 +324,10 @@ def continued_starts(model: planner.PlannerModel, pb: gait.GaitParams, st: gait.
     return jax.vmap(one)(pb, neighbour, has)
 
 
-def verdict(model: planner.PlannerModel, p: gait.GaitParams, st: gait.GaitStructure, method: str,
-            settings: planner.PlannerSettings, cp: planner.CAMPlan, m: validate.DenseMotion, sole_half: np.ndarray,
-            cop_margin) -> dict[str, jax.Array]:
-    """One gait's reason code (:data:`REASONS`) and margins from its plan and dense motion."""
-    met = validate.metrics(model, p, st, m, sole_half)
+def verdict(method: str, settings: planner.PlannerSettings, cp: planner.CAMPlan, m: validate.DenseMotion,
+            met: dict[str, jax.Array], cop_margin) -> dict[str, jax.Array]:
+    """One gait's reason code (:data:`REASONS`) and margins from its plan, dense
+    motion and their metrics (:func:`jaxcam.validate.metrics`)."""
     ik_ok = jnp.all(cp.dyn.ik_converged) & jnp.all(m.ik_converged)
     finite = jnp.all(jnp.isfinite(m.qpos)) & jnp.all(jnp.isfinite(m.cop)) & jnp.all(jnp.isfinite(cp.delta_e_xy))
     # the ratios against the limits the sweep asked for (the robot's x LIMIT_SCALES)
@@ -375,36 +374,109 @@ def verdict(model: planner.PlannerModel, p: gait.GaitParams, st: gait.GaitStruct
 
 _COMPILED: dict = {}
 
+PIECES = ("start", "plan", "dense", "update", "metrics", "final")
+"""The programs of a chunk's evaluation (:func:`chunk_pieces`), in the order a worker builds them."""
+SHARED = ("dense", "metrics")
+"""The pieces that read no method: one program for every method of a sweep."""
 
-def chunk_fn(robot_name: str, st: gait.GaitStructure, method: str, cfg: SweepConfig):
-    """The jitted, vmapped evaluator of one chunk for ``method``:
-    ``fn(params_batch, settings, cop_margin, neighbour, has_neighbour) ->
-    (verdicts, final states)``; the states (:meth:`PlanStart.relative` form)
-    are the next level's starts (:func:`continued_starts`; the baseline has
-    no loop and ignores them). Limits, tolerances and the margin are traced
-    arguments, so one compile serves every sweep with the same robot, gait
-    structure, method and static sizes in this process, and the stored
-    executable every later process (the key names the gait's structure, not
-    its file: the gait's numbers are arguments)."""
+
+def chunk_pieces(robot_name: str, st: gait.GaitStructure, method: str, cfg: SweepConfig) -> dict:
+    """The jitted, vmapped programs that evaluate one chunk with ``method``, as
+    :func:`plan_gaits` and :func:`verdict` do in one (their pieces, each its own
+    executable, the limit rounds a host loop over them:
+    :func:`jaxcam.validate.run_rounds`), so that the workers compile them side by
+    side and both methods share the dense motion and its metrics
+    (:data:`SHARED`). ``{name: (key, fn)}``:
+
+    - ``start(pb, neighbour, has) -> (start, check, scale)``: where the first
+      round starts (:func:`continued_starts`; the baseline: cold), which gaits
+      check their iteration 0 first (the continued ones) and the first round's
+      bounds (:func:`jaxcam.validate.unit_scale`);
+    - ``plan(pb, settings, scale, start, need, check) -> cp``: a limit round's
+      plans (:func:`jaxcam.validate.round_plan`);
+    - ``dense(pb, plan, W, q, reached, need) -> m``: their dense motion, the IK
+      given up where the plan is unreachable (``reached``: per waypoint);
+    - ``update(pb, settings, c, cp, m) -> c``: :func:`jaxcam.validate.round_update`;
+    - ``metrics(pb, m) -> met``: :func:`jaxcam.validate.metrics`;
+    - ``final(pb, settings, margin, cp, m, met) -> (verdicts, states)``: the
+      states (:meth:`PlanStart.relative` form) are the next level's starts.
+
+    Limits, tolerances and the margin are traced arguments, so one compile
+    serves every sweep with the same robot, gait structure, method and static
+    sizes in this process, and the stored executables every later process
+    (the keys name the gait's structure, not its file)."""
     from jaxcam.robot import resolve_config_path
 
-    key = (robot_name, resolve_config_path(robot_name).read_text(), repr(st), method, cfg.max_iter, cfg.per_interval)
-    if key not in _COMPILED:
+    base = (robot_name, resolve_config_path(robot_name).read_text(), repr(st), cfg.max_iter, cfg.per_interval)
+    keys = {name: base + (name,) if name in SHARED else base + (method, name) for name in PIECES}
+    if keys["plan"] not in _COMPILED:
         from jaxcam.robot import load_robot
 
         robot = load_robot(robot_name)
         model = planner.planner_model(robot, structured=False)  # chunks of ~16: latency-bound (README)
         half = sole_half_sizes(robot)
+        vm = jax.vmap
 
-        def chunk(pb, settings, margin, neighbour, has):
-            start = continued_starts(model, pb, st, neighbour, has) if method != "baseline" else None
-            cp, m = plan_gaits(model, pb, st, method, settings, cfg.max_iter, cfg.per_interval, batched=True,
-                               start=start, continued=has)
-            out = jax.vmap(lambda p, cp, m: verdict(model, p, st, method, settings, cp, m, half, margin))(pb, cp, m)
-            return out, jax.vmap(lambda p, cp: planner.PlanStart.of(cp).relative(p, st))(pb, cp)
+        def start(pb, neighbour, has):
+            if method == "baseline":
+                s0, check = vm(lambda p: planner.PlanStart.cold(model, p, st))(pb), jnp.zeros_like(has)
+            else:
+                s0, check = continued_starts(model, pb, st, neighbour, has), has
+            return s0, check, validate.unit_scale(model, st, s0)
 
-        _COMPILED[key] = jax.jit(chunk)
-    return key, _COMPILED[key]
+        def plan(pb, settings, scale, start, need, check):
+            return vm(lambda p, sc, s0, n, c: validate.round_plan(model, p, st, method, settings, cfg.max_iter, sc, s0,
+                                                                  n, c, give_up=True))(pb, scale, start, need, check)
+
+        def dense(pb, plan, W, q, reached, need):
+            def one(p, plan, W, q, reached, need):
+                times = validate.interval_times(plan.t, cfg.per_interval)
+                return validate.dense_motion_of(model, p, st, plan, W, q[0], times, jnp.all(reached) & need)
+            return vm(one)(pb, plan, W, q, reached, need)
+
+        def update(pb, settings, c, cp, m):
+            return validate.round_update(model, pb, st, settings, c, cp, m, validate.ROUNDS, batched=True)
+
+        def metrics(pb, m):
+            return vm(lambda p, m: validate.metrics(model, p, st, m, half))(pb, m)
+
+        def final(pb, settings, margin, cp, m, met):
+            out = vm(lambda cp, m, met: verdict(method, settings, cp, m, met, margin))(cp, m, met)
+            return out, vm(lambda p, cp: planner.PlanStart.of(cp).relative(p, st))(pb, cp)
+
+        fns = {"start": start, "plan": plan, "dense": dense, "update": update, "metrics": metrics, "final": final}
+        for name, fn in fns.items():
+            _COMPILED.setdefault(keys[name], jax.jit(fn))
+    return {name: (keys[name], _COMPILED[keys[name]]) for name in PIECES}
+
+
+def evaluate_chunk(exes: dict, method: str, pb, settings, margin, neighbour, has):
+    """One chunk's verdicts and final states from the executables of
+    :func:`chunk_pieces` (:func:`chunk_executables`), the limit rounds a host
+    loop (:func:`jaxcam.validate.run_rounds`; no rounds for a method without
+    a swing QP, as :func:`jaxcam.validate.plan_within_limits`)."""
+    start, check, scale = exes["start"](pb, neighbour, has)
+
+    def plan(scale, start, need, check):
+        return exes["plan"](pb, settings, scale, start, need, check)
+
+    def dense(cp, need):
+        return exes["dense"](pb, cp.plan, cp.W, cp.dyn.q, cp.dyn.ik_converged, need)
+
+    cp0, m0 = _zeros(exes["plan"].out_info), _zeros(exes["dense"].out_info)
+    c0 = validate.first_round(start, scale, cp0, m0)
+    if method in ("swing", "cam"):
+        c = validate.run_rounds(plan, dense, lambda c, cp, m: exes["update"](pb, settings, c, cp, m), c0, check,
+                                on_host=True)
+        cp, m = c.cp._replace(iterations=c.its), c.m
+    else:  # no swing QP: nothing to hold
+        cp = plan(c0.scale, start, c0.need, check)
+        m = dense(cp, c0.need)
+    return exes["final"](pb, settings, margin, cp, m, exes["metrics"](pb, m))
+
+
+def _zeros(shapes):
+    return jax.tree_util.tree_map(lambda a: np.zeros(a.shape, a.dtype), shapes)
 
 
 def _executable(key, fn, args):
@@ -494,12 +566,31 @@ def _start_template(st: gait.GaitStructure, pb: gait.GaitParams) -> planner.Plan
     return jax.tree_util.tree_map(lambda a: np.zeros(a.shape, a.dtype), shapes)
 
 
-def _method_executable(cfg: SweepConfig, inputs, method: str):
-    """(executable of ``method`` for the sweep's chunk shape, compile seconds spent now)."""
+def chunk_executables(cfg: SweepConfig, inputs, method: str) -> tuple[dict, float]:
+    """The executables of :func:`chunk_pieces` for ``method`` at the sweep's chunk
+    shape (each piece's example arguments from the output shapes of the ones
+    before it), and the seconds spent compiling or loading them now."""
     st, base, settings, margin = inputs
-    pb0 = gait_batch(st, base, [cfg.rows[0]] * cfg.chunk)
-    args = (pb0, settings, margin, _start_template(st, pb0), np.zeros(cfg.chunk, bool))
-    return _executable(*chunk_fn(cfg.robot, st, method, cfg), args)
+    pieces = chunk_pieces(cfg.robot, st, method, cfg)
+    pb = gait_batch(st, base, [cfg.rows[0]] * cfg.chunk)
+    has = np.zeros(cfg.chunk, bool)
+    exes, seconds = {}, 0.0
+
+    def build(name, *args):
+        nonlocal seconds
+        exes[name], dt = _executable(*pieces[name], args)
+        seconds += dt
+        return _zeros(exes[name].out_info)
+
+    start, check, scale = build("start", pb, _start_template(st, pb), has)
+    need = np.ones(cfg.chunk, bool)
+    cp = build("plan", pb, settings, scale, start, need, check)
+    m = build("dense", pb, cp.plan, cp.W, cp.dyn.q, cp.dyn.ik_converged, need)
+    if method in ("swing", "cam"):
+        build("update", pb, settings, _zeros(validate.first_round(start, scale, cp, m)), cp, m)
+    met = build("metrics", pb, m)
+    build("final", pb, settings, margin, cp, m, met)
+    return exes, seconds
 
 
 STATE_FIELDS = ("delta_e_xy", "W", "qp_x", "qp_z", "qp_y")
@@ -586,14 +677,14 @@ def compute_part(cfg: SweepConfig, idx: list[int], method: str, path: str | os.P
     Returns (method, gaits, compute seconds, compile seconds spent)."""
     inputs = _inputs(cfg)
     st, base, settings, margin = inputs
-    exe, compile_s = _method_executable(cfg, inputs, method)
+    exes, compile_s = chunk_executables(cfg, inputs, method)
     rows_c = [cfg.rows[i] for i in idx]
     padded = rows_c + [rows_c[-1]] * (cfg.chunk - len(rows_c))  # fixed shape: one compile
     pb = gait_batch(st, base, padded)
     path = Path(path)
     neighbour, has, start_gait = neighbour_starts(cfg, path, method, idx, _start_template(st, pb))
     t0 = time.perf_counter()
-    res, states = jax.device_get(jax.block_until_ready(exe(pb, settings, margin, neighbour, has)))
+    res, states = jax.device_get(jax.block_until_ready(evaluate_chunk(exes, method, pb, settings, margin, neighbour, has)))
     dt = time.perf_counter() - t0
     out_rows = []
     for j, i in enumerate(idx):
@@ -792,7 +883,7 @@ def run_sweep(cfg: SweepConfig, out: str | os.PathLike, resume: bool = False, pr
         if pool is None:
             if tasks:  # compile apart from the steady state (one compile per method: every chunk has one shape)
                 inputs = _inputs(cfg)
-                stats["compile"] += sum(_method_executable(cfg, inputs, m)[1] for m in dict.fromkeys(m for _, m, _ in tasks))
+                stats["compile"] += sum(chunk_executables(cfg, inputs, m)[1] for m in dict.fromkeys(m for _, m, _ in tasks))
             for idx, m, path in tasks:
                 _, k, dt, _ = compute_part(cfg, idx, m, path)
                 stats["compute"] += dt

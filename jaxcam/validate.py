@@ -207,9 +207,94 @@ def limit_overshoot(model: PlannerModel, p: gait.GaitParams, st: gait.GaitStruct
     return jnp.stack([peak(m.qvel), peak(m.qacc)], axis=1) / lim
 
 
+class LimitRounds(NamedTuple):
+    """The state of :func:`plan_within_limits`' rounds (batched like the gaits)."""
+
+    r: jax.Array  # rounds done
+    start: planner.PlanStart  # where the next round starts
+    scale: jax.Array  # (..., n_steps, 2, n_leg) the factors on the swing QPs' joint bounds
+    cp: CAMPlan  # the plan so far
+    m: DenseMotion  # its dense motion
+    need: jax.Array  # (...) bool: the next round plans this gait again
+    its: jax.Array  # Algorithm 1 iterations over all rounds
+
+
+ROUNDS = 2
+"""Limit rounds after the first, at most (:func:`plan_within_limits`)."""
+
+
+def unit_scale(model: PlannerModel, st: gait.GaitStructure, start: planner.PlanStart) -> jax.Array:
+    """(..., n_steps, 2, n_leg) ones, batched like ``start``: the swing QPs'
+    joint bounds as the robot's (the first round's)."""
+    n_leg = model.leg_dofs.shape[0] // 2
+    return jnp.ones(start.delta_e_xy.shape[:-2] + (st.n_steps, 2, n_leg), start.W.dtype)
+
+
+def first_round(start: planner.PlanStart, scale: jax.Array, cp0: CAMPlan, m0: DenseMotion) -> LimitRounds:
+    """The rounds' state before the first: every gait to plan, its bounds
+    ``scale`` (:func:`unit_scale`); ``cp0``, ``m0`` anything shaped as a
+    round's plan and motion."""
+    need = jnp.ones(scale.shape[:-3], bool)
+    return LimitRounds(jnp.zeros((), jnp.int32), start, scale, cp0, m0, need, jnp.zeros(need.shape, jnp.int32))
+
+
+def round_update(model: PlannerModel, p: gait.GaitParams, st: gait.GaitStructure, s: planner.PlannerSettings,
+                 c: LimitRounds, cp_n: CAMPlan, m_n: DenseMotion, rounds: int, batched: bool) -> LimitRounds:
+    """One round of :func:`plan_within_limits` after its plan ``cp_n`` and dense
+    motion ``m_n``: the gaits planned keep them; where a gait's QPs solved and
+    its motion overshoots a limit between their samples, the offending phase
+    and joint get their bound scaled by ``LIMIT_SAFETY / overshoot`` and the
+    gait is planned again (``rounds`` more rounds at most)."""
+    vm = jax.vmap if batched else (lambda f: f)
+
+    def pick(take, a, b):
+        return jax.tree_util.tree_map(lambda x, y: jnp.where(take.reshape(take.shape + (1,) * (x.ndim - take.ndim)),
+                                                             x, y), a, b)
+
+    cp, m = pick(c.need, (cp_n, m_n), (c.cp, c.m))
+    its = c.its + jnp.where(c.need, cp_n.iterations, 0)
+    over = vm(lambda p, m: limit_overshoot(model, p, st, m, s))(p, m)
+    solved = jnp.all(cp.qp_status == Status.SOLVED, axis=-1)
+    need = jnp.any(over > 1.0, axis=(-3, -2, -1)) & solved & (c.r < rounds)
+    bad = (over > 1.0) & need[..., None, None, None]
+    scale = jnp.where(bad, c.scale * LIMIT_SAFETY / jnp.where(bad, over, 1.0), c.scale)
+    return LimitRounds(c.r + 1, planner.PlanStart.of(cp), scale, cp, m, need, its)
+
+
+def run_rounds(plan, dense, update, c0: LimitRounds, check, on_host: bool = False) -> LimitRounds:
+    """The rounds of :func:`plan_within_limits` from ``c0`` while a gait needs one:
+    ``plan(scale, start, need, check) -> cp`` the round's plans (``check``: the
+    first round's, :func:`jaxcam.planner.plan_cam`'s ``check_start``; False
+    after), ``dense(cp, need) -> m`` their dense motion, ``update(c, cp, m)``
+    (:func:`round_update`). ``on_host``: a Python loop over the three (the
+    sweep's, each its own stored executable), else a ``lax.while_loop``."""
+    def body(c, first):
+        cp = plan(c.scale, c.start, c.need, check & first)
+        return update(c, cp, dense(cp, c.need))
+
+    if not on_host:
+        return jax.lax.while_loop(lambda c: jnp.any(c.need), lambda c: body(c, c.r == 0), c0)
+    c, first = c0, True
+    while np.any(np.asarray(c.need)):
+        c, first = body(c, first), False
+    return c
+
+
+def round_plan(model: PlannerModel, p: gait.GaitParams, st: gait.GaitStructure, method: str,
+               s: planner.PlannerSettings, max_iter: int, scale: jax.Array, start: planner.PlanStart,
+               active: jax.Array | None, check: jax.Array | bool, midpoints: bool = True,
+               give_up: bool = False) -> CAMPlan:
+    """One round's plan of :func:`plan_within_limits` for one gait: Algorithm 1
+    with the swing QPs' joint bounds scaled by ``scale``, from ``start``
+    (:func:`jaxcam.planner.plan_cam`; ``active``, ``check``: its ``active``
+    and ``check_start``)."""
+    return planner.plan_cam(model, p, st, method=method, settings=s, max_iter=max_iter, midpoints=midpoints,
+                            limit_scale=scale, start=start, give_up=give_up, active=active, check_start=check)
+
+
 def plan_within_limits(model: PlannerModel, p: gait.GaitParams, st: gait.GaitStructure, method: str,
                        s: planner.PlannerSettings, max_iter: int, times_of, midpoints: bool = True,
-                       batched: bool = False, rounds: int = 2,
+                       batched: bool = False, rounds: int = ROUNDS,
                        start: planner.PlanStart | None = None, give_up: bool = False,
                        check_start: jax.Array | bool = True) -> tuple[CAMPlan, DenseMotion]:
     """Algorithm 1 and its dense motion at ``times_of(p, cp)``, with the joint limits
@@ -219,10 +304,11 @@ def plan_within_limits(model: PlannerModel, p: gait.GaitParams, st: gait.GaitStr
     (:func:`limit_overshoot`). Where a gait's QPs solved and its motion
     overshoots, each offending phase and joint gets its bound scaled by
     ``LIMIT_SAFETY / overshoot`` and the gait is planned again from its
-    converged plan (``rounds`` times at most; ``iterations`` counts them all).
-    One ``while_loop`` holds the plan (traced once); ``batched``: ``p`` has a
-    leading batch axis (the sweep's chunks), and a further round runs only
-    when some member needs it. ``start``: where the first round starts
+    converged plan (``rounds`` times at most; ``iterations`` counts them all;
+    :func:`round_update`). One ``while_loop`` holds the plan (traced once;
+    :func:`run_rounds`); ``batched``: ``p`` has a leading batch axis (the
+    sweep's chunks), and a further round runs only when some member needs it.
+    ``start``: where the first round starts
     (:class:`jaxcam.planner.PlanStart`, batched with ``p``; default the cold
     start), the later rounds from the last round's plan; ``check_start``
     (traced, batched with ``p``): the first round checks that the gait's
@@ -240,39 +326,27 @@ def plan_within_limits(model: PlannerModel, p: gait.GaitParams, st: gait.GaitStr
         start, check_start = vm(lambda p: planner.PlanStart.cold(model, p, st, midpoints=midpoints))(p), False
     checks = check_start is not False  # static: no check is compiled where none can be asked
 
-    def plan_dense(p, scale, start, need, check):
-        on = need if skip else None
-        cp = planner.plan_cam(model, p, st, method=method, settings=s, max_iter=max_iter, midpoints=midpoints,
-                              limit_scale=scale, start=start, give_up=give_up, active=on,
-                              check_start=check if checks else False)
-        return cp, dense_motion(model, p, st, cp, times_of(p, cp), give_up, on)
+    def plan_round(p, scale, start, need, check):
+        return round_plan(model, p, st, method, s, max_iter, scale, start, need if skip else None,
+                          check if checks else False, midpoints, give_up)
 
-    planned = jax.jit(vm(plan_dense))  # traced once: for the loop's initial shapes and in its body
-    n_leg = model.leg_dofs.shape[0] // 2
-    ones = jnp.ones(start.delta_e_xy.shape[:-2] + (st.n_steps, 2, n_leg), start.W.dtype)
+    def dense_round(p, cp, need):
+        return dense_motion(model, p, st, cp, times_of(p, cp), give_up, need if skip else None)
+
+    # jitted: traced once, for the rounds' initial shapes and in their body
+    planned, densed = jax.jit(vm(plan_round)), jax.jit(vm(dense_round))
+    ones = unit_scale(model, st, start)
     need0 = jnp.ones(ones.shape[:-3], bool)
     check0 = jnp.broadcast_to(jnp.asarray(check_start), need0.shape)
     if method not in ("swing", "cam"):  # no swing QP: nothing to hold
-        return planned(p, ones, start, need0, check0)
+        cp = planned(p, ones, start, need0, check0)
+        return cp, densed(p, cp, need0)
 
-    def pick(take, a, b):
-        return jax.tree_util.tree_map(lambda x, y: jnp.where(take.reshape(take.shape + (1,) * (x.ndim - take.ndim)),
-                                                             x, y), a, b)
-
-    def body(c):
-        r, start, scale, cp, m, need, its = c
-        cp_n, m_n = planned(p, scale, start, need, check0 & (r == 0))
-        cp, m = pick(need, (cp_n, m_n), (cp, m))
-        its = its + jnp.where(need, cp_n.iterations, 0)
-        over = vm(lambda p, m: limit_overshoot(model, p, st, m, s))(p, m)
-        solved = jnp.all(cp.qp_status == Status.SOLVED, axis=-1)
-        need = jnp.any(over > 1.0, axis=(-3, -2, -1)) & solved & (r < rounds)
-        bad = (over > 1.0) & need[..., None, None, None]
-        scale = jnp.where(bad, scale * LIMIT_SAFETY / jnp.where(bad, over, 1.0), scale)
-        return r + 1, planner.PlanStart.of(cp), scale, cp, m, need, its
-
-    shapes = jax.eval_shape(planned, p, ones, start, need0, check0)
-    cp0, m0 = jax.tree_util.tree_map(lambda a: jnp.zeros(a.shape, a.dtype), shapes)
-    c0 = (0, start, ones, cp0, m0, need0, jnp.zeros(ones.shape[:-3], jnp.int32))
-    _, _, _, cp, m, _, its = jax.lax.while_loop(lambda c: jnp.any(c[5]), body, c0)
-    return cp._replace(iterations=its), m
+    cp_shapes = jax.eval_shape(planned, p, ones, start, need0, check0)
+    m_shapes = jax.eval_shape(densed, p, cp_shapes, need0)
+    zeros = lambda t: jax.tree_util.tree_map(lambda a: jnp.zeros(a.shape, a.dtype), t)  # noqa: E731
+    c = run_rounds(lambda scale, start, need, check: planned(p, scale, start, need, check),
+                   lambda cp, need: densed(p, cp, need),
+                   lambda c, cp, m: round_update(model, p, st, s, c, cp, m, rounds, batched),
+                   first_round(start, ones, zeros(cp_shapes), zeros(m_shapes)), check0)
+    return c.cp._replace(iterations=c.its), c.m
