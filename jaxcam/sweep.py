@@ -393,8 +393,7 @@ def chunk_pieces(robot_name: str, st: gait.GaitStructure, method: str, cfg: Swee
       check their iteration 0 first (the continued ones) and the first round's
       bounds (:func:`jaxcam.validate.unit_scale`);
     - ``plan(pb, settings, scale, start, need, check) -> cp``: a limit round's
-      plans (:func:`jaxcam.validate.round_plan`), what the others read of them
-      (:func:`_lean`);
+      plans (:func:`jaxcam.validate.round_plan`);
     - ``dense(pb, plan, W, q, reached, need) -> m``: their dense motion, the IK
       given up where the plan is unreachable (``reached``: per waypoint);
     - ``update(pb, settings, c, cp, m) -> c``: :func:`jaxcam.validate.round_update`;
@@ -426,9 +425,8 @@ def chunk_pieces(robot_name: str, st: gait.GaitStructure, method: str, cfg: Swee
             return s0, check, validate.unit_scale(model, st, s0)
 
         def plan(pb, settings, scale, start, need, check):
-            return vm(lambda p, sc, s0, n, c: _lean(validate.round_plan(model, p, st, method, settings, cfg.max_iter,
-                                                                        sc, s0, n, c, give_up=True)))(
-                pb, scale, start, need, check)
+            return vm(lambda p, sc, s0, n, c: validate.round_plan(model, p, st, method, settings, cfg.max_iter, sc, s0,
+                                                                  n, c, give_up=True))(pb, scale, start, need, check)
 
         def dense(pb, plan, W, q, reached, need):
             def one(p, plan, W, q, reached, need):
@@ -450,17 +448,6 @@ def chunk_pieces(robot_name: str, st: gait.GaitStructure, method: str, cfg: Swee
         for name, fn in fns.items():
             _COMPILED.setdefault(keys[name], jax.jit(fn))
     return {name: (keys[name], _COMPILED[keys[name]]) for name in PIECES}
-
-
-def _lean(cp: planner.CAMPlan) -> planner.CAMPlan:
-    """What the later pieces read of a round's plan (the dense motion, the next
-    round's start, the verdict): the rest (the final plan's Jacobians and CAM,
-    the histories) is left out, so that the plan's program does not compute it."""
-    dyn = cp.dyn
-    lean = planner.WaypointDynamics(*([None] * len(dyn)))._replace(
-        q=dyn.q, ik_residual=dyn.ik_residual, ik_converged=dyn.ik_converged)
-    return cp._replace(dyn=lean, cam_rate_model=None, qp_iterations=None, delta=None, delta_history=None,
-                       W_history=None)
 
 
 def evaluate_chunk(exes: dict, method: str, pb, settings, margin, neighbour, has):
