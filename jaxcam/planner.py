@@ -548,7 +548,7 @@ def plan_cam(model: PlannerModel, p: gait.GaitParams, st: gait.GaitStructure, me
              cam_ref: jax.Array | None = None, cam_rate_ref: jax.Array | None = None,
              midpoints: bool = True, limit_scale: jax.Array | None = None, start: PlanStart | None = None,
              give_up: bool = False, active: jax.Array | None = None,
-             check_start: jax.Array | bool = True, packed: bool = False) -> CAMPlan:
+             check_start: jax.Array | bool = True) -> CAMPlan:
     """Algorithm 1 (lines 8-21) for one gait; ``method`` in METHODS (static).
 
     ``midpoints`` (static): the swing QP's joint and Cartesian limits at the
@@ -582,12 +582,7 @@ def plan_cam(model: PlannerModel, p: gait.GaitParams, st: gait.GaitStructure, me
     batch whose plan the caller discards, so that it holds no one's loops
     (:func:`jaxcam.validate.plan_within_limits`' later rounds). Under ``vmap``
     the members that have converged are told the same inside the loop
-    (:class:`FixedPointIteration`'s ``pass_active``). ``packed`` (static):
-    under ``vmap`` the loop is a packed loop (:mod:`jaxcam.solvers.packed`):
-    once few members are running, they run alone at a fraction of the batch's
-    width, so that one gait that needs many iterations (or a limit round that
-    few need) does not hold the rest; each member takes the same iterations
-    (forward only: not differentiable)."""
+    (:class:`FixedPointIteration`'s ``pass_active``)."""
     if method not in METHODS:
         raise ValueError(f"method = {method!r}: allowed {', '.join(METHODS)}")
     s = PlannerSettings() if settings is None else settings
@@ -605,12 +600,7 @@ def plan_cam(model: PlannerModel, p: gait.GaitParams, st: gait.GaitStructure, me
     checks = start is not None and n_iter > 0 and check_start is not False  # a static False compiles none
     given = tuple(cold if start is None else start)
 
-    # what the map reads of this gait: an argument, not a closure (a packed loop's
-    # batching rule must see every batched value it reads)
-    theta = (p, s, scale, given, W0, cam_ref, cam_rate_ref)
-
     def T(x, theta, on):
-        p, s, scale, given, W0, cam_ref, cam_rate_ref = theta
         delta, W, warm, check, jumped = x
         plan = dcm.plan_dcm(p, st, delta)  # line 10 (and 20 for the previous offsets)
         # lines 11-14. An iteration whose IK fails somewhere is discarded (below), so its
@@ -656,8 +646,8 @@ def plan_cam(model: PlannerModel, p: gait.GaitParams, st: gait.GaitStructure, me
     else:
         check0, x0 = jnp.asarray(False), given
     fp = FixedPointIteration(T, max_iter=n_iter + int(checks), distance=distance, keep_history=True,
-                             pass_active=True, packed=packed)
-    res = fp.run((*x0, check0, jnp.asarray(False)), theta, s.tol, active,
+                             pass_active=True)
+    res = fp.run((*x0, check0, jnp.asarray(False)), None, s.tol, active,
                  budget=n_iter + check0.astype(jnp.int32) if checks else None)
     delta, W, qp_last, _, jumped = res.x
 

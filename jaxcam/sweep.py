@@ -425,10 +425,8 @@ def chunk_pieces(robot_name: str, st: gait.GaitStructure, method: str, cfg: Swee
             return s0, check, validate.unit_scale(model, st, s0)
 
         def plan(pb, settings, scale, start, need, check):
-            # packed: a chunk's members that are done (or need no further limit round) leave its loops
             return vm(lambda p, sc, s0, n, c: validate.round_plan(model, p, st, method, settings, cfg.max_iter, sc, s0,
-                                                                  n, c, give_up=True, packed=True))(
-                pb, scale, start, need, check)
+                                                                  n, c, give_up=True))(pb, scale, start, need, check)
 
         def dense(pb, plan, W, q, reached, need):
             def one(p, plan, W, q, reached, need):

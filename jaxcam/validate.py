@@ -283,14 +283,13 @@ def run_rounds(plan, dense, update, c0: LimitRounds, check, on_host: bool = Fals
 def round_plan(model: PlannerModel, p: gait.GaitParams, st: gait.GaitStructure, method: str,
                s: planner.PlannerSettings, max_iter: int, scale: jax.Array, start: planner.PlanStart,
                active: jax.Array | None, check: jax.Array | bool, midpoints: bool = True,
-               give_up: bool = False, packed: bool = False) -> CAMPlan:
+               give_up: bool = False) -> CAMPlan:
     """One round's plan of :func:`plan_within_limits` for one gait: Algorithm 1
     with the swing QPs' joint bounds scaled by ``scale``, from ``start``
-    (:func:`jaxcam.planner.plan_cam`; ``active``, ``check``, ``packed``: its
-    ``active``, ``check_start`` and ``packed``)."""
+    (:func:`jaxcam.planner.plan_cam`; ``active``, ``check``: its ``active``
+    and ``check_start``)."""
     return planner.plan_cam(model, p, st, method=method, settings=s, max_iter=max_iter, midpoints=midpoints,
-                            limit_scale=scale, start=start, give_up=give_up, active=active, check_start=check,
-                            packed=packed)
+                            limit_scale=scale, start=start, give_up=give_up, active=active, check_start=check)
 
 
 def plan_within_limits(model: PlannerModel, p: gait.GaitParams, st: gait.GaitStructure, method: str,

@@ -33,8 +33,6 @@ from typing import Any, Callable, NamedTuple
 import jax
 import jax.numpy as jnp
 
-from jaxcam.solvers.packed import packed_while_loop
-
 
 class FixedPointResult(NamedTuple):
     x: Any  # the last iterate (pytree like x0)
@@ -65,16 +63,10 @@ class FixedPointIteration:
     adjoint_tol: float = 1e-12
     keep_history: bool = False  # record every iterate (Fig. 3 of the paper: offsets per iteration)
     pass_active: bool = False
-    # diff "none": under vmap, the loop is a packed loop (jaxcam.solvers.packed): once
-    # few elements are running they run alone, at a fraction of the batch's width;
-    # ``fun`` must then read every batched value from theta (close over none)
-    packed: bool = False
 
     def __post_init__(self):
         if self.diff not in ("none", "unroll", "implicit"):
             raise ValueError(f"FixedPointIteration.diff = {self.diff!r}: allowed 'none', 'unroll', 'implicit'")
-        if self.packed and self.diff != "none":
-            raise ValueError(f"FixedPointIteration(packed=True): only with diff='none', not {self.diff!r}")
         if int(self.max_iter) < 0:
             raise ValueError(f"FixedPointIteration.max_iter = {self.max_iter}: must be >= 0")
 
@@ -103,17 +95,15 @@ class FixedPointIteration:
                                     jax.tree_util.tree_map(lambda h: h[:0], xs0) if self.keep_history else None)
 
         on = jnp.asarray(True) if active is None else active
-        cap = jnp.asarray(self.max_iter if budget is None else jnp.minimum(budget, self.max_iter))
+        cap = self.max_iter if budget is None else jnp.minimum(budget, self.max_iter)
 
-        def cond(data, c):
-            _, _, on, cap = data
+        def cond(c):
             _, _, it, done, _, _ = c
             return (~done) & (it < cap) & on
 
-        def body(data, c):
-            theta, tol, _, _ = data
+        def body(c):
             x, _, it, _, hist, xs = c
-            x_new, aux = self._call(fun, x, theta, cond(data, c))  # cond False: a vmapped element's discarded step
+            x_new, aux = self._call(fun, x, theta, cond(c))  # cond False: a vmapped element's discarded step
             d = self._dist(x_new, x)
             if self.keep_history:
                 later = jnp.arange(n) >= it  # this and the later rows: frozen at the last iterate
@@ -126,11 +116,7 @@ class FixedPointIteration:
             return x_new, aux, it + 1, d <= tol, hist.at[it].set(d), xs
 
         init = (x0, aux0, jnp.zeros((), jnp.int32), jnp.asarray(False), hist0, xs0)
-        data = (theta, tol, on, cap)  # what the loop reads: explicit, for the packed loop's batching rule
-        if self.packed:
-            x, aux, it, done, hist, xs = packed_while_loop(cond, body, data, init)
-        else:
-            x, aux, it, done, hist, xs = jax.lax.while_loop(lambda c: cond(data, c), lambda c: body(data, c), init)
+        x, aux, it, done, hist, xs = jax.lax.while_loop(cond, body, init)
         history = jax.tree_util.tree_map(lambda h: h[: self.max_iter], xs) if self.keep_history else None
         return FixedPointResult(x, aux, it, done, hist[: self.max_iter], history)
 
