@@ -275,6 +275,40 @@ def test_a_free_worker_gets_the_costliest_task_it_can_start_at_once():
     assert next_method({"swing": ["s"], "ecmp": ["e"], "baseline": ["b"]}, {"swing": 1, "ecmp": 1}, set()) == "baseline"
 
 
+def test_limit_rounds_on_the_host_are_the_while_loop():
+    """validate.run_rounds: the sweep's host loop over the round's pieces and the
+    lax.while_loop of plan_within_limits give the same rounds, bit for bit, the
+    first round alone checking its start; a toy round whose members need 0 to 3
+    rounds (the cap stops the last)."""
+    import jax
+    import jax.numpy as jnp
+
+    from jaxcam.validate import LimitRounds, run_rounds
+
+    def plan(scale, start, need, check):
+        return start * scale + jnp.where(check, 100.0, 0.0)
+
+    def dense(cp, need):
+        return jnp.where(need, cp * cp, -1.0)
+
+    def update(c, cp, m):
+        keep = jnp.where(c.need, cp, c.cp)
+        need = (keep > 1.0) & (c.r < 2)
+        return LimitRounds(c.r + 1, keep, jnp.where(need, 0.5 * c.scale, c.scale), keep, jnp.where(c.need, m, c.m),
+                           need, c.its + c.need.astype(jnp.int32))
+
+    start = jnp.asarray([0.5, 3.0, 9.0, 40.0, 0.1])
+    check = jnp.asarray([False, False, False, False, True])
+    c0 = LimitRounds(jnp.zeros((), jnp.int32), start, jnp.ones(5), jnp.zeros(5), jnp.zeros(5), jnp.ones(5, bool),
+                     jnp.zeros(5, jnp.int32))
+    host = run_rounds(plan, dense, update, c0, check, on_host=True)
+    loop = jax.jit(lambda c0, check: run_rounds(plan, dense, update, c0, check))(c0, check)
+    for a, b in zip(host, loop):
+        np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+    np.testing.assert_array_equal(np.asarray(host.its), [1, 3, 3, 3, 3])
+    assert float(host.cp[4]) == pytest.approx(100.1 * 0.5 * 0.25)  # checked once (+100); scaled by 1/2, then 1/4
+
+
 def test_grid_expansion_and_derived_timings(tmp_path):
     p = _write(tmp_path, "grid", points=None)
     cfg_d = yaml.safe_load(p.read_text())
