@@ -360,7 +360,7 @@ def verdict(method: str, settings: planner.PlannerSettings, cp: planner.CAMPlan,
         "cop_err_mean_y": met["cop_err_mean_y"],
         "cop_err_max_x": met["cop_err_max_x"],
         "cop_err_max_y": met["cop_err_max_y"],
-        "ik_residual_max": jnp.maximum(met["ik_residual_max"], jnp.max(cp.dyn.ik_residual)),
+        "ik_residual_max": jnp.maximum(met["ik_residual_max"], validate.worst(cp.dyn.ik_residual)),
         "iterations": cp.iterations,
         # the least factor plan_within_limits put on a swing QP's joint bound (1: none needed)
         "limit_scale_min": jnp.min(cp.limit_scale),

@@ -138,6 +138,14 @@ def stance_sole(p: gait.GaitParams, st: gait.GaitStructure, t: jax.Array):
     return centre, yaw
 
 
+def worst(x: jax.Array) -> jax.Array:
+    """The largest of ``x``, a NaN (a sample the IK gave up on, whose warm start
+    diverged) counted as +inf: XLA:CPU's max reductions do not promise to
+    propagate NaN, and two programs computing the same maximum gave 2e16 and
+    -inf."""
+    return jnp.max(jnp.where(jnp.isnan(x), jnp.inf, x))
+
+
 def metrics(model: PlannerModel, p: gait.GaitParams, st: gait.GaitStructure, m: DenseMotion,
             sole_half: np.ndarray) -> dict[str, jax.Array]:
     """Fig. 4 numbers over single support, plus limits and IK (jittable)."""
@@ -174,7 +182,7 @@ def metrics(model: PlannerModel, p: gait.GaitParams, st: gait.GaitStructure, m: 
         "qddot_ratio_max": jnp.max(qdd_ratio),
         "qdot_ratio_per_joint": qd_ratio,
         "qddot_ratio_per_joint": qdd_ratio,
-        "ik_residual_max": jnp.max(m.ik_residual),
+        "ik_residual_max": worst(m.ik_residual),
         "ik_converged": jnp.all(m.ik_converged),
     }
 

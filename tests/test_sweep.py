@@ -8,6 +8,7 @@ import pytest
 import yaml
 
 from jaxcam import cli, gait
+from jaxcam.solvers.ik import IKSettings
 from jaxcam.sweep import REASONS, RESULT_COLUMNS, SweepConfigError, load_sweep, param_columns, read_table, run_sweep, table_columns
 from tiny_sweep import POINTS, write_sweep
 
@@ -79,6 +80,8 @@ def test_reason_codes_and_no_nan_leak(straight):
     # the unreachable gait leaves Algorithm 1's loop at its first iteration (its QPs get no
     # iterations), so it holds no one in its chunk; it is not reported converged
     assert by[(1, "cam")]["iterations"] == 1 and not by[(1, "cam")]["converged"]
+    for m in cfg.methods:  # its IK failed somewhere: the worst residual says so (a diverged sample's is inf)
+        assert by[(1, m)]["ik_residual_max"] > IKSettings().tol, by[(1, m)]
     assert summary["max_feasible_speed"]["baseline"] == pytest.approx(0.25)
 
     # a velocity limit far below what walking needs: every reachable gait fails on it;
@@ -307,6 +310,20 @@ def test_limit_rounds_on_the_host_are_the_while_loop():
         np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
     np.testing.assert_array_equal(np.asarray(host.its), [1, 3, 3, 3, 3])
     assert float(host.cp[4]) == pytest.approx(100.1 * 0.5 * 0.25)  # checked once (+100); scaled by 1/2, then 1/4
+
+
+def test_worst_counts_a_nan_as_infinite():
+    """validate.worst: a NaN (an IK sample given up on) is the worst residual,
+    eagerly and inside a fused program, as the metrics need."""
+    import jax
+    import jax.numpy as jnp
+
+    from jaxcam.validate import worst
+
+    x = jnp.asarray([1e-11, 3.0, jnp.nan, 2e16, jnp.nan])
+    assert float(worst(x)) == math.inf
+    assert float(jax.jit(lambda x: jnp.maximum(worst(x * 2.0), 0.5))(x)) == math.inf
+    assert float(worst(jnp.asarray([1e-11, 3.0]))) == 3.0
 
 
 def test_grid_expansion_and_derived_timings(tmp_path):
