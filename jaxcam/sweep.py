@@ -306,7 +306,9 @@ def plan_gaits(model: planner.PlannerModel, p: gait.GaitParams, st: gait.GaitStr
     that its iteration 0 is not checked twice, :func:`jaxcam.planner.plan_cam`):
     (plan, dense motion). The dense IK of an
     unreachable gait gives up (``give_up``): its reason is ``ik_unreachable``
-    whatever the rest of its motion is."""
+    whatever the rest of its motion is. One program (the MJX validation's
+    replan of a gait); a sweep's chunks run the same in pieces
+    (:func:`chunk_pieces`)."""
     return validate.plan_within_limits(model, p, st, method, settings, max_iter,
                                        lambda p, cp: validate.interval_times(cp.plan.t, per_interval),
                                        batched=batched, start=start, give_up=True, check_start=continued)
@@ -821,7 +823,9 @@ def run_sweep(cfg: SweepConfig, out: str | os.PathLike, resume: bool = False, pr
     new chunks (refined: at most that many new tasks; an interruption on
     purpose, for tests); the table and summary then cover what exists.
     ``workers`` > 1 hands the tasks to that many worker processes, one
-    pinned to each core (:mod:`jaxcam.workers`): the table is the same.
+    pinned to each core (:mod:`jaxcam.workers`): the table is the same (a
+    refinement's levels then go on per method, a task to each free worker,
+    :func:`next_method`).
     ``workers`` 0: one per core (at most one per task). Workers share the
     persistent compilation cache, and an executable is compiled by one of
     them while any other that needs it waits (:func:`_executable`).
