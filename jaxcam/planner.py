@@ -92,7 +92,8 @@ def planner_model(robot, structured: bool = True) -> PlannerModel:
     r = red.robot
     spec = ik.task_spec(r)
     q0 = jnp.asarray(r.q_nominal)
-    fr = kin.forward_kinematics(r.kin, q0)
+    # jitted: run op by op, the kinematics compiled ~165 one-op programs (5 s in every process)
+    fr = jax.jit(functools.partial(kin.forward_kinematics, r.kin))(q0)
     legs = np.asarray(r.leg_dof_idx).reshape(-1)
     return PlannerModel(
         tree=r.kin, spec=spec, q_nominal=q0, sole_rot0=fr.site_xmat[np.asarray(spec.sole_sites)],
