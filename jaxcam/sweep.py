@@ -433,7 +433,7 @@ def chunk_pieces(robot_name: str, st: gait.GaitStructure, method: str, cfg: Swee
         def dense(pb, plan, W, q, reached, need):
             def one(p, plan, W, q, reached, need):
                 times = validate.interval_times(plan.t, cfg.per_interval)
-                return validate.dense_motion_of(model, p, st, plan, W, q[0], times, jnp.all(reached) & need)
+                return validate.dense_motion_at(model, p, st, plan, W, q, reached, times, give_up=True, active=need)
             return vm(one)(pb, plan, W, q, reached, need)
 
         def update(pb, settings, c, cp, m):
@@ -465,15 +465,15 @@ def evaluate_chunk(exes: dict, method: str, pb, settings, margin, neighbour, has
     def dense(cp, need):
         return exes["dense"](pb, cp.plan, cp.W, cp.dyn.q, cp.dyn.ik_converged, need)
 
-    cp0, m0 = _zeros(exes["plan"].out_info), _zeros(exes["dense"].out_info)
-    c0 = validate.first_round(start, scale, cp0, m0)
     if method in ("swing", "cam"):
+        c0 = validate.first_round(start, scale, _zeros(exes["plan"].out_info), _zeros(exes["dense"].out_info))
         c = validate.run_rounds(plan, dense, lambda c, cp, m: exes["update"](pb, settings, c, cp, m), c0, check,
                                 on_host=True)
         cp, m = c.cp._replace(iterations=c.its), c.m
-    else:  # no swing QP: nothing to hold
-        cp = plan(c0.scale, start, c0.need, check)
-        m = dense(cp, c0.need)
+    else:  # no swing QP: nothing to hold, one round
+        need = np.ones(scale.shape[:-3], bool)
+        cp = plan(scale, start, need, check)
+        m = dense(cp, need)
     return exes["final"](pb, settings, margin, cp, m, exes["metrics"](pb, m))
 
 

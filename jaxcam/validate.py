@@ -69,8 +69,17 @@ def dense_motion(model: PlannerModel, p: gait.GaitParams, st: gait.GaitStructure
     IK-unreachable, and the rest of it would hold a vmapped batch's IK loops
     at their cap (the sweep's chunks). ``active`` False (with ``give_up``): no
     IK at all (a batch member whose motion the caller discards)."""
-    alive = jnp.all(cp.dyn.ik_converged) & (True if active is None else active) if give_up else None
-    return dense_motion_of(model, p, st, cp.plan, cp.W, cp.dyn.q[0], times, alive)
+    return dense_motion_at(model, p, st, cp.plan, cp.W, cp.dyn.q, cp.dyn.ik_converged, times, give_up, active)
+
+
+def dense_motion_at(model: PlannerModel, p: gait.GaitParams, st: gait.GaitStructure, plan: dcm.DCMPlan,
+                    W: jax.Array, q_w: jax.Array, reached: jax.Array, times: jax.Array, give_up: bool = False,
+                    active: jax.Array | None = None) -> DenseMotion:
+    """:func:`dense_motion` from the plan's parts that it reads: the DCM plan,
+    the swing ``W``, the waypoints' IK configurations ``q_w`` and whether
+    each was ``reached`` (what reads no method: the sweep's shared program)."""
+    alive = jnp.all(reached) & (True if active is None else active) if give_up else None
+    return dense_motion_of(model, p, st, plan, W, q_w[0], times, alive)
 
 
 def dense_motion_of(model: PlannerModel, p: gait.GaitParams, st: gait.GaitStructure, plan: dcm.DCMPlan,
