@@ -478,6 +478,7 @@ def evaluate_chunk(exes: dict, method: str, pb, settings, margin, neighbour, has
 
 
 def _zeros(shapes):
+    """Host zeros shaped as ``shapes`` (a pytree of arrays or ShapeDtypeStructs)."""
     return jax.tree_util.tree_map(lambda a: np.zeros(a.shape, a.dtype), shapes)
 
 
@@ -564,8 +565,7 @@ def part_path(parts: str | os.PathLike, c: int, method: str, level: int | None =
 
 def _start_template(st: gait.GaitStructure, pb: gait.GaitParams) -> planner.PlanStart:
     """Zeros shaped as a chunk's batch of :class:`PlanStart` (no neighbour)."""
-    shapes = jax.eval_shape(jax.vmap(lambda p: planner.PlanStart.cold(None, p, st)), pb)
-    return jax.tree_util.tree_map(lambda a: np.zeros(a.shape, a.dtype), shapes)
+    return _zeros(jax.eval_shape(jax.vmap(lambda p: planner.PlanStart.cold(None, p, st)), pb))
 
 
 def chunk_executables(cfg: SweepConfig, inputs, method: str) -> tuple[dict, float]:
@@ -922,7 +922,7 @@ def run_sweep(cfg: SweepConfig, out: str | os.PathLike, resume: bool = False, pr
         queued = {m: [] for m in cfg.methods}  # the method's level's tasks not yet handed out
         left = {m: 0 for m in cfg.methods}  # ... handed out and not finished
         built: set = set()  # methods of which a task has finished
-        running: dict = {}  # future -> method
+        running: dict = {}  # future -> its task (idx, method, path)
         refill = list(cfg.methods)  # methods whose next level is to be read from the parts
 
         try:
