@@ -533,7 +533,7 @@ def _polish_pass(pr: _PolishProblem, c: _PolishCarry) -> _PolishCarry:
     def unit(i, sign):
         return jnp.zeros(m, dt).at[i].set(sign)
 
-    solve = _kkt_solver(qp_s, active)
+    solve = _kkt_solver(qp_s, active, refine=POLISH_REFINE)
     b = jnp.where(active > 0, qp_s.u, jnp.where(active < 0, qp_s.l, 0.0))
     # the solution on S with row p's multiplier t_p held (p < 0: none)
     held = jnp.where(p >= 0, t_p, 0.0) * A.rmv(unit(jnp.maximum(p, 0), sign_p))
@@ -624,6 +624,14 @@ def active_set_optimality(x, y, qp: QP, active) -> tuple[jax.Array, jax.Array]:
     b = jnp.where(on, b, 0.0)
     A = as_operator(qp.A)
     return qp.P @ x + qp.q + A.rmv(a * y), a * (A.mv(x) - b)
+
+
+POLISH_REFINE = 4
+"""Iterative refinements of each polish pass's KKT solves. Each one cuts the
+solve's error about a thousandfold on the planner's swing QPs (delta 1e-8), so
+four leave the polished solution within 4e-13 (relative) of eight's, and a
+pass costs two thirds (its solves are most of it; experiments/benchmarks/README.md,
+session 22). The implicit derivative's solve, run once, keeps the default eight."""
 
 
 def _kkt_solver(qp: QP, active, delta=1e-8, refine=8):
