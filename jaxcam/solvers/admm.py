@@ -416,7 +416,7 @@ class ADMM:
         tried = (state.status == Status.SOLVED) | ((state.status == Status.MAX_ITER) & (s.max_iter > 0))
         passes = self.polish_passes
         last = packed_while_loop(lambda pr, c: _polish_running(pr, c, passes), _polish_pass,
-                                 _PolishProblem(qp_s, s.eps_polish, eq, tried), _polish_start(qp_s, eq, state))
+                                 _PolishProblem(qp_s, s.eps_polish, eq, tried, _kkt_scale(qp_s)), _polish_start(qp_s, eq, state))
         prim, dual, _, _ = _residuals(qp_s, sc, last.x, last.z, last.y)
         keep = last.found & tried
         pick = lambda new, old: jnp.where(keep, new, old)  # noqa: E731
@@ -470,12 +470,14 @@ def _equality_rows(qp_s: QP) -> jax.Array:
 
 class _PolishProblem(NamedTuple):
     """What a polish pass reads: the scaled QP, its KKT tolerance, its equality
-    rows and whether it is polished at all."""
+    rows, whether it is polished at all and its KKT matrix's scale
+    (:func:`_kkt_scale`, the same at every pass)."""
 
     qp: QP
     eps: jax.Array
     eq: jax.Array
     tried: jax.Array
+    kkt_scale: jax.Array
 
 
 class _PolishCarry(NamedTuple):
@@ -533,7 +535,7 @@ def _polish_pass(pr: _PolishProblem, c: _PolishCarry) -> _PolishCarry:
     def unit(i, sign):
         return jnp.zeros(m, dt).at[i].set(sign)
 
-    solve = _kkt_solver(qp_s, active, refine=POLISH_REFINE)
+    solve = _kkt_solver(qp_s, active, refine=POLISH_REFINE, scale=pr.kkt_scale)
     b = jnp.where(active > 0, qp_s.u, jnp.where(active < 0, qp_s.l, 0.0))
     # the solution on S with row p's multiplier t_p held (p < 0: none)
     held = jnp.where(p >= 0, t_p, 0.0) * A.rmv(unit(jnp.maximum(p, 0), sign_p))
@@ -634,7 +636,13 @@ pass costs two thirds (its solves are most of it; experiments/benchmarks/README.
 session 22). The implicit derivative's solve, run once, keeps the default eight."""
 
 
-def _kkt_solver(qp: QP, active, delta=1e-8, refine=8):
+def _kkt_scale(qp: QP) -> jax.Array:
+    """The scale of the KKT matrix that the regularisation of :func:`_kkt_solver` is relative to."""
+    A = as_operator(qp.A)
+    return 1.0 + _inf_norm(qp.P) + _inf_norm(A.abs_max(jnp.ones_like(qp.l), jnp.ones_like(qp.q))[0]) ** 2
+
+
+def _kkt_solver(qp: QP, active, delta=1e-8, refine=8, scale=None):
     """A solve of K [wx; wy] = [rx; ry] for the (symmetric) active-set KKT
     matrix K = [[P, A_a'], [A_a, 0]] with identity rows for inactive duals,
     factored once.
@@ -642,35 +650,37 @@ def _kkt_solver(qp: QP, active, delta=1e-8, refine=8):
     Regularised quasi-definite form [[P + dI, A_a'], [A_a, -dI]] reduced to
     the n x n Schur system P + dI + A_a'A_a / d (Cholesky), then iterative
     refinement against the exact K, as OSQP's solution polishing does.
+    ``scale``: :func:`_kkt_scale` of ``qp``, computed here if not given.
     """
     active = active != 0
     A = as_operator(qp.A)
     a = active.astype(qp.q.dtype)
     n = qp.q.shape[0]
-    scale = 1.0 + _inf_norm(qp.P) + _inf_norm(A.abs_max(jnp.ones_like(qp.l), jnp.ones_like(qp.q))[0]) ** 2
-    d = delta * scale
+    d = delta * (_kkt_scale(qp) if scale is None else scale)
     M = qp.P + d * jnp.eye(n, dtype=qp.q.dtype) + A.gram(a / d)
     L = cho_factor(M, lower=True)[0]
-
-    def reg_solve(bx, by):
-        wx = cho_solve((L, True), bx + A.rmv(a * by / d))
-        wy = jnp.where(active, (A.mv(wx) - by) / d, by)
-        return wx, wy
-
-    def exact_mul(wx, wy):
-        return qp.P @ wx + A.rmv(a * wy), jnp.where(active, A.mv(wx), wy)
 
     def solve(rx, ry):
         ry = jnp.where(active, ry, 0.0)
 
         def body(_, w):
-            kx, ky = exact_mul(*w)
-            cx, cy = reg_solve(rx - kx, ry - ky)
-            return w[0] + cx, w[1] + cy
+            # the residual (bx, by) = r - K w, then the regularised solve of it:
+            # cx = M^-1 (bx + A_a' by / d), cy = (A_a cx - by) / d on the active rows
+            # (by on the others), in one product with A' and one with A: A wx is
+            # carried (the sum of the corrections' A cx), and A_a' (by / d - wy) is
+            # the residual's and the correction's A' terms together
+            wx, wy, Awx = w
+            by = jnp.where(active, ry - Awx, ry - wy)
+            cx = cho_solve((L, True), rx - qp.P @ wx + A.rmv(a * (by / d - wy)))
+            Acx = A.mv(cx)
+            cy = jnp.where(active, (Acx - by) / d, by)
+            return wx + cx, wy + cy, Awx + Acx
 
         # from w = 0 the first pass is the regularised solve itself, then ``refine``
-        # refinements (one copy of reg_solve in the program: a smaller compile)
-        return jax.lax.fori_loop(0, refine + 1, body, (jnp.zeros_like(rx), jnp.zeros_like(ry)))
+        # refinements (one copy of the solve in the program: a smaller compile)
+        zero = (jnp.zeros_like(rx), jnp.zeros_like(ry), jnp.zeros_like(ry))
+        wx, wy, _ = jax.lax.fori_loop(0, refine + 1, body, zero)
+        return wx, wy
 
     return solve
 
