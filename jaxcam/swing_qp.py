@@ -119,7 +119,8 @@ point (the offsets creep ~1e-5 m an iteration, stopped by the tolerance where
 the start decides). The polished solution is the same from any start, and
 Algorithm 1 converges linearly (ratio ~0.15) to one plan, cold or continued
 (experiments/benchmarks/README.md, issue 19). Of the polish's 40 passes
-(``ADMM.polish_passes``) these QPs need up to 20."""
+(``ADMM.polish_passes``) these QPs need up to 20 from an iterate ADMM
+converged; at the reach frontier, from one ADMM left at its cap, up to 40."""
 
 
 class SwingQPResult(NamedTuple):
