@@ -713,19 +713,9 @@ def _by_cost(methods) -> list[str]:
     return sorted(methods, key=lambda m: -METHOD_COST.get(m, 3))
 
 
-def task_order(by_method: dict[str, list]) -> list:
-    """Each method's tasks in the order workers take them: the first task of
-    each method first, the costliest method (Algorithm 1's) ahead, so that
-    the workers compile different methods side by side; then every task of
-    the cheaper methods, which a worker finishes while the costly executable
-    is still compiling elsewhere; then the rest of the costly ones."""
-    ms = [m for m in _by_cost(by_method) if by_method[m]]
-    return [by_method[m][0] for m in ms] + [t for m in reversed(ms) for t in by_method[m][1:]]
-
-
 def next_method(queued: dict[str, list], running: dict[str, int], built: set) -> str | None:
-    """Which method's task a free worker gets (:func:`run_sweep`'s refinement over
-    workers): of the methods with tasks ``queued``, the costliest that it can
+    """Which method's task a free worker gets (:func:`run_sweep` over workers):
+    of the methods with tasks ``queued``, the costliest that it can
     start at once, one whose executable is ``built`` (a task of it has
     finished) or that no worker is ``running`` (it compiles it, side by side
     with the others); only where none can start at once, the costliest (the
@@ -814,7 +804,7 @@ def run_sweep(cfg: SweepConfig, out: str | os.PathLike, resume: bool = False, pr
               max_chunks: int | None = None, workers: int = 1) -> dict:
     """Run (or resume) the sweep into ``out``; returns the summary (also summary.json).
 
-    The work is one task per chunk and method (:func:`task_order`), each
+    The work is one task per chunk and method, each
     written to its own part file when it finishes, so an interruption keeps
     every finished task and ``resume`` computes only the missing ones. With
     a ``refine:`` block the tasks come level by level (:mod:`jaxcam.refine`),
@@ -824,8 +814,8 @@ def run_sweep(cfg: SweepConfig, out: str | os.PathLike, resume: bool = False, pr
     purpose, for tests); the table and summary then cover what exists.
     ``workers`` > 1 hands the tasks to that many worker processes, one
     pinned to each core (:mod:`jaxcam.workers`): the table is the same (a
-    refinement's levels then go on per method, a task to each free worker,
-    :func:`next_method`).
+    task to each free worker, the costliest it can start at once,
+    :func:`next_method`; a refinement's levels go on per method).
     ``workers`` 0: one per core (at most one per task). Workers share the
     persistent compilation cache, and an executable is compiled by one of
     them while any other that needs it waits (:func:`_executable`).
@@ -858,7 +848,7 @@ def run_sweep(cfg: SweepConfig, out: str | os.PathLike, resume: bool = False, pr
         missing_set = set(missing)
         by_method = {m: [(_chunk_indices(cfg, c), m, str(part_path(parts, c, m))) for c in chunks
                          if (c, m) in missing_set] for m in cfg.methods}
-        todo = task_order(by_method)
+        todo = [t for m in cfg.methods for t in by_method[m]]
         workers = min(resolve_workers(workers), max(len(todo), 1))
         total = n * len(cfg.methods)
         initial = total - sum(len(_chunk_indices(cfg, c)) for c, _ in missing)
@@ -883,47 +873,41 @@ def run_sweep(cfg: SweepConfig, out: str | os.PathLike, resume: bool = False, pr
         if bar is not None:
             bar.update(k)
 
-    def run_tasks(tasks, pool):
-        if pool is None:
-            if tasks:  # compile apart from the steady state (one compile per method: every chunk has one shape)
-                inputs = _inputs(cfg)
-                stats["compile"] += sum(chunk_executables(cfg, inputs, m)[1] for m in dict.fromkeys(m for _, m, _ in tasks))
-            for idx, m, path in tasks:
-                _, k, dt, _ = compute_part(cfg, idx, m, path)
-                stats["compute"] += dt
-                stats["plans"] += k
-                if bar is not None:
-                    bar.update(k)
-            return
-        import concurrent.futures as cf
+    def run_tasks(tasks):
+        """The tasks one after the other in this process."""
+        if tasks:  # compile apart from the steady state (one compile per method: every chunk has one shape)
+            inputs = _inputs(cfg)
+            stats["compile"] += sum(chunk_executables(cfg, inputs, m)[1] for m in dict.fromkeys(m for _, m, _ in tasks))
+        for idx, m, path in tasks:
+            _, k, dt, _ = compute_part(cfg, idx, m, path)
+            stats["compute"] += dt
+            stats["plans"] += k
+            if bar is not None:
+                bar.update(k)
 
-        futures = [pool.submit(compute_part, cfg, idx, m, path) for idx, m, path in tasks]
-        try:
-            for f in cf.as_completed(futures):
-                finished(f)
-        except BaseException:
-            pool.shutdown(wait=True, cancel_futures=True)  # running tasks finish and are written
-            raise
-
-    def run_levels(pool, n_workers, budget):
-        """The refinement in a pool of ``n_workers``. A level depends on its own
-        method's coarser levels only, so each method goes on to its next level
-        as soon as its own is done. The host holds one task per worker and,
+    def run_on_pool(pool, n_workers, budget, tasks=None):
+        """The sweep's tasks in a pool of ``n_workers``: a brute-force sweep's
+        ``tasks`` (per method), else the refinement's levels. A level depends
+        on its own method's coarser levels only, so each method goes on to its
+        next level as soon as its own is done. The host holds one task per worker and,
         when one finishes, gives that worker the next task of the costliest
         method it can start at once: one whose executable is built (a task of
         it has finished) or not yet being built elsewhere. So the workers
         compile the methods side by side, the cheap method's levels fill the
         time the costly one compiles (a worker handed a task whose executable
         another is compiling would wait for it), and its short tasks fill the
-        costly levels' last minutes. The table is the sequential one: each
-        level's tasks are decided by the same parts."""
+        costly levels' (or a brute-force sweep's costly tasks') last minutes.
+        The table is the sequential one: each level's tasks are decided by the
+        same parts."""
         import concurrent.futures as cf
 
         queued = {m: [] for m in cfg.methods}  # the method's level's tasks not yet handed out
         left = {m: 0 for m in cfg.methods}  # ... handed out and not finished
         built: set = set()  # methods of which a task has finished
         running: dict = {}  # future -> its task (idx, method, path)
-        refill = list(cfg.methods)  # methods whose next level is to be read from the parts
+        refill = list(cfg.methods) if tasks is None else []  # methods whose next level is to be read from the parts
+        for m, ts in (tasks or {}).items():
+            queued[m] = list(ts)
 
         try:
             while True:
@@ -953,7 +937,7 @@ def run_sweep(cfg: SweepConfig, out: str | os.PathLike, resume: bool = False, pr
                     finished(f)
                     built.add(m)
                     left[m] -= 1
-                    if left[m] == 0 and not queued[m]:
+                    if left[m] == 0 and not queued[m] and tasks is None:
                         refill.append(m)
         except BaseException:
             pool.shutdown(wait=True, cancel_futures=True)  # running tasks finish and are written
@@ -961,14 +945,17 @@ def run_sweep(cfg: SweepConfig, out: str | os.PathLike, resume: bool = False, pr
 
     with contextlib.ExitStack() as stack:
         pool = stack.enter_context(worker_pool(workers)) if workers > 1 else None
-        if todo is not None:
-            run_tasks(todo, pool)
-        elif pool is not None:
-            run_levels(pool, workers, max_chunks)
+        if pool is not None:
+            if todo is None:
+                run_on_pool(pool, workers, max_chunks)
+            else:  # max_chunks has chosen the chunks
+                run_on_pool(pool, workers, None, by_method)
+        elif todo is not None:
+            run_tasks(todo)
         else:
             budget = max_chunks
             while budget is None or budget > 0:
-                tasks = task_order(_refine_tasks(cfg, parts))
+                tasks = [t for ts in _refine_tasks(cfg, parts).values() for t in ts]
                 if not tasks:
                     break
                 if budget is not None:
@@ -976,7 +963,7 @@ def run_sweep(cfg: SweepConfig, out: str | os.PathLike, resume: bool = False, pr
                 if bar is not None:
                     bar.total = bar.n + sum(len(idx) for idx, _, _ in tasks)
                     bar.refresh()
-                run_tasks(tasks, pool)
+                run_tasks(tasks)
     if pool is not None:
         stats["compute"] = time.perf_counter() - t_start - stats["compile"]
     if bar is not None:
