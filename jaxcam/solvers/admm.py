@@ -415,8 +415,9 @@ class ADMM:
         # QPs of an unreachable motion): it is not polished either
         tried = (state.status == Status.SOLVED) | ((state.status == Status.MAX_ITER) & (s.max_iter > 0))
         passes = self.polish_passes
-        last = packed_while_loop(lambda pr, c: _polish_running(pr, c, passes), _polish_pass,
-                                 _PolishProblem(qp_s, s.eps_polish, eq, tried, _kkt_scale(qp_s)), _polish_start(qp_s, eq, state))
+        problem = _PolishProblem(qp_s, s.eps_polish, eq, tried, _kkt_scale(qp_s))
+        last = packed_while_loop(lambda pr, c: _polish_running(pr, c, passes), _polish_pass, problem,
+                                 _polish_start(qp_s, eq, state))
         prim, dual, _, _ = _residuals(qp_s, sc, last.x, last.z, last.y)
         keep = last.found & tried
         pick = lambda new, old: jnp.where(keep, new, old)  # noqa: E731
@@ -631,8 +632,8 @@ def active_set_optimality(x, y, qp: QP, active) -> tuple[jax.Array, jax.Array]:
 POLISH_REFINE = 4
 """Iterative refinements of each polish pass's KKT solves. Each one cuts the
 solve's error about a thousandfold on the planner's swing QPs (delta 1e-8), so
-four leave the polished solution within 4e-13 (relative) of eight's, and a
-pass costs two thirds (its solves are most of it; experiments/benchmarks/README.md,
+four leave the polished solution within 4e-13 (relative) of eight's with half
+the solves' products (measured in experiments/benchmarks/README.md, issue 19,
 session 22). The implicit derivative's solve, run once, keeps the default eight."""
 
 
