@@ -901,13 +901,12 @@ def run_sweep(cfg: SweepConfig, out: str | os.PathLike, resume: bool = False, pr
         same parts."""
         import concurrent.futures as cf
 
-        queued = {m: [] for m in cfg.methods}  # the method's level's tasks not yet handed out
+        levels = tasks is None  # the refinement's: a method's next level is read from the parts when it is done
+        queued = {m: list((tasks or {}).get(m, ())) for m in cfg.methods}  # the tasks not yet handed out
         left = {m: 0 for m in cfg.methods}  # ... handed out and not finished
         built: set = set()  # methods of which a task has finished
         running: dict = {}  # future -> its task (idx, method, path)
-        refill = list(cfg.methods) if tasks is None else []  # methods whose next level is to be read from the parts
-        for m, ts in (tasks or {}).items():
-            queued[m] = list(ts)
+        refill = list(cfg.methods) if levels else []  # methods whose next level is to be read from the parts
 
         try:
             while True:
@@ -937,7 +936,7 @@ def run_sweep(cfg: SweepConfig, out: str | os.PathLike, resume: bool = False, pr
                     finished(f)
                     built.add(m)
                     left[m] -= 1
-                    if left[m] == 0 and not queued[m] and tasks is None:
+                    if levels and left[m] == 0 and not queued[m]:
                         refill.append(m)
         except BaseException:
             pool.shutdown(wait=True, cancel_futures=True)  # running tasks finish and are written
