@@ -440,7 +440,10 @@ def chunk_pieces(robot_name: str, st: gait.GaitStructure, method: str, cfg: Swee
             return validate.round_update(model, pb, st, settings, c, cp, m, validate.ROUNDS, batched=True)
 
         def metrics(pb, m):
-            return vm(lambda p, m: validate.metrics(model, p, st, m, half))(pb, m)
+            # gait by gait, each a vmap over its dense samples: the full model's frames
+            # of a whole chunk's samples at once overflow the CPU's caches
+            # (experiments/benchmarks/README.md)
+            return jax.lax.map(lambda pm: validate.metrics(model, pm[0], st, pm[1], half), (pb, m))
 
         def final(pb, settings, margin, cp, m, met):
             out = vm(lambda cp, m, met: verdict(method, settings, cp, m, met, margin))(cp, m, met)
