@@ -3,7 +3,7 @@
 # whose verdict changes, down to the grid's spacing (the rest inferred).
 #   jaxcam sweep configs/sweeps/full.yaml --out results/sweep_full [--resume]
 # Interrupt it at will, --resume goes on. Without the refine block every gait is
-# planned (hours on two cores).
+# planned (about 20 minutes on two cores, both methods).
 gait: ../gaits/sweep_walk.yaml
 robot: talos
 methods: [baseline, cam]
