@@ -186,13 +186,13 @@ def test_gradients_against_finite_differences_and_kkt(diff):
         x = solver.run(_along(qp, d, t), s).x
         return jnp.dot(w, x) + 0.1 * jnp.sum(x**2)
 
-    check_grads(loss_t, (0.0,), order=1, modes=("rev",), eps=1e-5, atol=1e-6, rtol=1e-6)
-    # against the derivative of the exact (Clarabel) solution
+    check_grads(loss_t, (0.0,), order=1, modes=("fwd", "rev"), eps=1e-5, atol=1e-6, rtol=1e-6)
+    # against the derivative of the exact (Clarabel) solution, in both modes
     x, y, _ = clarabel_solve(*qp)
     dx, _ = kkt_derivative(*qp, x, y, *d)
     ref = float(np.dot(w + 0.2 * x, dx))
-    ours = float(jax.grad(loss_t)(0.0))
-    assert abs(ours - ref) <= 1e-6 * (1.0 + abs(ref))
+    for ours in (float(jax.grad(loss_t)(0.0)), float(jax.jvp(loss_t, (0.0,), (1.0,))[1])):
+        assert abs(ours - ref) <= 1e-6 * (1.0 + abs(ref))
 
 
 def test_implicit_gradient_of_every_field_is_finite_with_infinite_bounds():

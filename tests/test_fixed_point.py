@@ -123,10 +123,11 @@ def test_gradient_of_the_fixed_point(diff):
         return jnp.sum(fp.run(jnp.zeros(3), theta, 1e-14).x ** 2)
 
     theta = jnp.array([0.3, -0.2, 1.0])
-    check_grads(f, (theta,), order=1, modes=("rev",), eps=1e-6)
-    # closed form: dx/dtheta = 1 / (1 + 0.5 sin x)
+    check_grads(f, (theta,), order=1, modes=("fwd", "rev"), eps=1e-6)
+    # closed form: dx/dtheta = 1 / (1 + 0.5 sin x), in both modes
     x = _reference_fixed_point(np.asarray(theta))
     np.testing.assert_allclose(jax.grad(f)(theta), 2 * x / (1 + 0.5 * np.sin(x)), rtol=1e-9)
+    np.testing.assert_allclose(jax.jacfwd(f)(theta), 2 * x / (1 + 0.5 * np.sin(x)), rtol=1e-9)
 
 
 def test_bad_options_are_refused():

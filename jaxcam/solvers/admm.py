@@ -23,9 +23,10 @@ batch are left running, they run on alone, packed, and the finished ones no
 longer pay for their iterations.
 
 Differentiation (``ADMM(diff=...)``):
-  * ``"implicit"`` (default): a custom VJP through the KKT conditions of the
-    converged active set, :func:`active_set_optimality`; the same function
-    is what the tests check at the solution.
+  * ``"implicit"`` (default): forward and reverse mode by the implicit
+    function theorem on the KKT conditions of the solution's active set,
+    :func:`active_set_optimality` (:func:`jaxcam.solvers.implicit.root`);
+    the same function is what the tests check at the solution.
   * ``"unroll"``: exactly ``unroll_iters`` ADMM steps in a ``lax.scan`` that
     JAX differentiates step by step (no tolerance test).
 """
@@ -34,13 +35,13 @@ from __future__ import annotations
 
 import dataclasses
 import enum
-import functools
 from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
 from jax.scipy.linalg import cho_factor, cho_solve
 
+from jaxcam.solvers import implicit
 from jaxcam.solvers.operators import as_operator
 from jaxcam.solvers.packed import packed_while_loop
 
@@ -686,31 +687,30 @@ def _kkt_solver(qp: QP, active, delta=1e-8, refine=8, scale=None):
     return solve
 
 
-@functools.partial(jax.custom_vjp, nondiff_argnums=(0,))
 def _implicit_core(solver: ADMM, qp: QP, s: ADMMSettings, init) -> QPSolution:
-    return solver._solve(qp, s, init)
+    """:meth:`ADMM.run` with ``diff="implicit"``: the solve, its (x, y)
+    differentiated in qp, in both modes, by the implicit function theorem on
+    the KKT conditions of the solution's active set
+    (:func:`active_set_optimality`, :func:`jaxcam.solvers.implicit.root`), each
+    derivative one solve with the polish's KKT factorisation (symmetric;
+    identity rows for the inactive duals, whose derivative is zero). z = A x
+    takes its derivative from x and A."""
 
+    def run(init, qp):
+        s, warm = init
+        sol = solver._solve(qp, s, warm)
+        return (sol.x, sol.y), sol
 
-def _implicit_fwd(solver, qp, s, init):
-    sol = solver._solve(qp, s, init)
-    return sol, (qp, sol)
+    def optimality(xy, qp, sol):
+        return active_set_optimality(*xy, qp, sol.active)
 
+    def linear_solve(xy, qp, sol):
+        kkt = _kkt_solver(qp, sol.active)
+        return (lambda matvec, b: kkt(*b)), None
 
-def _implicit_bwd(solver, res, g):
-    del solver
-    qp, sol = res
-    active = sol.active
-    # z = A x at the solution: its cotangent reaches x (and A, below)
-    gx = g.x + qp.A.rmv(g.z)
-    gy = g.y
-    # w = K^{-1} [gx; gy];  qp_bar = -w' dF/dqp  (implicit function theorem)
-    wx, wy = _kkt_solver(qp, active)(gx, gy)
-    _, vjp = jax.vjp(lambda p: active_set_optimality(sol.x, sol.y, p, active), qp)
-    (qp_bar,) = vjp((-wx, -wy))
-    # z = A x also depends on A directly
-    (A_bar,) = jax.vjp(lambda A: A.mv(sol.x), qp.A)[1](g.z)
-    qp_bar = qp_bar._replace(A=jax.tree_util.tree_map(jnp.add, qp_bar.A, A_bar))
-    return qp_bar, None, None
+    def z_jvp(xy, qp, sol, xy_dot, qp_dot):
+        _, z_dot = jax.jvp(lambda x, A: A.mv(x), (xy[0], qp.A), (xy_dot[0], qp_dot.A))
+        return implicit.zero_tangents(sol)._replace(z=z_dot)
 
-
-_implicit_core.defvjp(_implicit_fwd, _implicit_bwd)
+    (x, y), sol = implicit.root(run, optimality, linear_solve, z_jvp)((s, init), qp)
+    return sol._replace(x=x, y=y)

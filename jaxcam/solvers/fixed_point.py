@@ -17,9 +17,11 @@ Differentiation (``diff=``):
   * ``"unroll"``: ``max_iter`` masked steps in a ``lax.scan``, differentiated
     step by step;
   * ``"implicit"``: the implicit function theorem at the fixed point x* =
-    T(x*; theta), as jaxopt's ``custom_fixed_point``: the adjoint
-    w = g + (dT/dx)' w is solved by its own fixed-point iteration (it
-    converges where the forward map contracts) and theta_bar = (dT/dtheta)' w.
+    T(x*; theta), in forward and reverse mode
+    (:func:`jaxcam.solvers.implicit.fixed_point`, as jaxopt's
+    ``custom_fixed_point``): dx* = (dT/dx) dx* + (dT/dtheta) dtheta is
+    solved by its own fixed-point iteration (it converges where the forward
+    map contracts), and reverse mode by the transposed iteration.
     ``aux`` carries no derivative in this mode: evaluate ``fun(x*, theta)``
     once more for differentiable outputs.
 """
@@ -32,6 +34,8 @@ from typing import Any, Callable, NamedTuple
 
 import jax
 import jax.numpy as jnp
+
+from jaxcam.solvers import implicit
 
 
 class FixedPointResult(NamedTuple):
@@ -157,35 +161,20 @@ class FixedPointIteration:
         return self._loop(x0, theta, tol)
 
 
-@functools.partial(jax.custom_vjp, nondiff_argnums=(0,))
-def _implicit_run(solver: FixedPointIteration, x0, theta, tol):
-    return solver._loop(x0, theta, tol)
-
-
-def _implicit_fwd(solver, x0, theta, tol):
-    res = solver._loop(x0, theta, tol)
-    return res, (res.x, theta)
-
-
-def _implicit_bwd(solver, saved, g):
-    x_star, theta = saved
-    g_x = g.x
+def _implicit_run(solver: FixedPointIteration, x0, theta, tol) -> FixedPointResult:
+    """:meth:`FixedPointIteration.run` with ``diff="implicit"``: the loop, its
+    solution differentiated at x* = T(x*; theta) by
+    :func:`jaxcam.solvers.implicit.fixed_point` in both modes (the linear
+    solve iterates with dT/dx to ``adjoint_tol``, at most ``adjoint_iters``)."""
     on = jnp.asarray(True)
-    _, vjp_x = jax.vjp(lambda x: solver._call(solver.fun, x, theta, on)[0], x_star)
 
-    def adj_step(c):
-        w, _, k = c
-        (wt,) = vjp_x(w)
-        w_new = jax.tree_util.tree_map(jnp.add, g_x, wt)
-        return w_new, _tree_inf_norm(w_new, w), k + 1
+    def loop(init, theta):
+        x0, tol = init
+        res = solver._loop(x0, theta, tol)
+        return res.x, res._replace(x=())
 
-    w, _, _ = jax.lax.while_loop(
-        lambda c: (c[1] > solver.adjoint_tol) & (c[2] < solver.adjoint_iters), adj_step, (g_x, jnp.asarray(jnp.inf), 0)
-    )
-    _, vjp_theta = jax.vjp(lambda th: solver._call(solver.fun, x_star, th, on)[0], theta)
-    (theta_bar,) = vjp_theta(w)
-    x0_bar = jax.tree_util.tree_map(jnp.zeros_like, x_star)
-    return x0_bar, theta_bar, None
+    def T(x, theta, aux):
+        return solver._call(solver.fun, x, theta, on)[0]
 
-
-_implicit_run.defvjp(_implicit_fwd, _implicit_bwd)
+    x, rest = implicit.fixed_point(loop, T, solver.adjoint_tol, solver.adjoint_iters)((x0, tol), theta)
+    return rest._replace(x=x)

@@ -18,7 +18,6 @@ with Jacobian J_l(e)^-1 J_omega (exact, not the small-angle approximation).
 
 from __future__ import annotations
 
-import functools
 from typing import Callable, NamedTuple
 
 import jax
@@ -26,6 +25,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from jaxcam import kinematics as kin
+from jaxcam.solvers import implicit
 from jaxcam.solvers.block_inverse import BlockPattern, block_solve, check_pattern
 from jaxcam.rotations import so3_left_jacobian_inv, so3_log
 
@@ -261,42 +261,50 @@ def whole_body_ik(
     Newton steps by :func:`jaxcam.solvers.block_inverse.block_solve`;
     without, Levenberg-Marquardt on the normal equations.
     Differentiable in forward and reverse mode by the implicit function
-    theorem (:func:`_ik_solution_jvp`), not through the iterations.
+    theorem (:func:`_ik_solve`), not through the iterations.
     """
     s = IKSettings() if settings is None else settings
     return _ik_solve(spec, blocks, tree, targets, q0, s)
 
 
-@functools.partial(jax.custom_jvp, nondiff_argnums=(0, 1))
 def _ik_solve(spec: TaskSpec, blocks: BlockPattern | None, tree, targets, q0, s) -> IKResult:
-    residual = lambda q: whole_body_residual(tree, spec, q, targets)  # noqa: E731
-    retract = lambda q, dq: kin.integrate_qpos(tree, q, dq, 1.0)  # noqa: E731
-    if blocks is None:
-        return levenberg_marquardt(residual, retract, q0, s)
-    return powell_dogleg(residual, retract, lambda J, b: block_solve(blocks, J, b), q0, s)
+    """The solve, its q differentiated in (tree, targets), in both modes, by
+    the implicit function theorem (:func:`jaxcam.solvers.implicit.root`) in
+    the tangent space at the solution q*: the variable is the velocity v that
+    moves q* to retract(q*, v), zero at the solution, and the optimality
+    function the normal equations J(q*)' r(retract(q*, v)) = 0 (the least
+    squares solution where r(q*) != 0), so that dv = -(J'J)^-1 J' (dr/dtheta)
+    dtheta, dq = (d retract / dv) dv. q0 and the settings carry no derivative
+    (the solution does not depend on them); the residual's tangent is its own
+    first-order change."""
+    residual = lambda tr, q, tg: whole_body_residual(tr, spec, q, tg)  # noqa: E731
+    retract = lambda tr, q, v: kin.integrate_qpos(tr, q, v, 1.0)  # noqa: E731
 
+    def solver(init, theta):
+        (tr, tg), (q_start, settings) = theta, init
+        r = lambda q: residual(tr, q, tg)  # noqa: E731
+        move = lambda q, dq: retract(tr, q, dq)  # noqa: E731
+        if blocks is None:
+            out = levenberg_marquardt(r, move, q_start, settings)
+        else:
+            out = powell_dogleg(r, move, lambda J, b: block_solve(blocks, J, b), q_start, settings)
+        return jnp.zeros(tr.nv, out.q.dtype), out
 
-@_ik_solve.defjvp
-def _ik_solution_jvp(spec, blocks, primals, tangents):
-    """d q* from r(q*; tree, targets) = 0 (least squares when not converged):
-    dv = -(J'J)^-1 J' (dr/dtheta) dtheta in the tangent space, dq = (d retract / dv) dv.
-    Linear in the tangents, so JAX transposes it for reverse mode; q0 and the
-    settings carry no derivative (the solution does not depend on them)."""
-    tree, targets, q0, s = primals
-    d_tree, d_targets = tangents[0], tangents[1]
-    out = _ik_solve(spec, blocks, tree, targets, q0, s)
-    q = out.q
-    _, J = whole_body_residual(tree, spec, q, targets)
-    _, dr = jax.jvp(lambda tr, tg: whole_body_residual(tr, spec, q, tg)[0], (tree, targets), (d_tree, d_targets))
-    JtJ = J.T @ J
-    dv = -jnp.linalg.solve(JtJ + 1e-12 * jnp.trace(JtJ) / JtJ.shape[0] * jnp.eye(JtJ.shape[0]), J.T @ dr)
-    _, dq = jax.jvp(lambda v: kin.integrate_qpos(tree, q, v, 1.0), (jnp.zeros_like(dv),), (dv,))
-    r_new = J @ dv + dr  # the residual's own first-order change
-    def zero_tangent(x):
-        if jnp.issubdtype(x.dtype, jnp.inexact):
-            return jnp.zeros_like(x)
-        return np.zeros(x.shape, dtype=jax.dtypes.float0)  # integer and bool outputs
+    def optimality(v, theta, out):
+        tr, tg = theta
+        J = jax.lax.stop_gradient(residual(tr, out.q, tg)[1])
+        return J.T @ residual(tr, retract(tr, out.q, v), tg)[0]
 
-    d_out = jax.tree_util.tree_map(zero_tangent, out)._replace(q=dq, residual=r_new)
-    d_out = d_out._replace(residual_norm=jnp.zeros_like(out.residual_norm))
-    return out, d_out
+    def linear_solve(v, theta, out):
+        J = residual(theta[0], out.q, theta[1])[1]
+        JtJ = J.T @ J
+        M = JtJ + 1e-12 * jnp.trace(JtJ) / JtJ.shape[0] * jnp.eye(JtJ.shape[0], dtype=JtJ.dtype)
+        return (lambda matvec, b: jnp.linalg.solve(M, b)), None
+
+    def aux_jvp(v, theta, out, v_dot, theta_dot):
+        _, q_dot = jax.jvp(lambda v: retract(theta[0], out.q, v), (v,), (v_dot,))
+        _, r_dot = jax.jvp(lambda v, th: residual(th[0], retract(th[0], out.q, v), th[1])[0], (v, theta),
+                           (v_dot, theta_dot))
+        return implicit.zero_tangents(out)._replace(q=q_dot, residual=r_dot)
+
+    return implicit.root(solver, optimality, linear_solve, aux_jvp)((q0, s), (tree, targets))[1]
