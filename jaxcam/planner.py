@@ -26,7 +26,7 @@ from jaxcam import dcm, gait, kinematics as kin, swing
 from jaxcam.rotations import euler_angular, euler_rotation, rz as _rz
 from jaxcam.centroidal import task_jacobian_rates, task_jacobians_from_frames
 from jaxcam import swing_qp
-from jaxcam.solvers import ADMMSettings, QPSolution, Status, ik
+from jaxcam.solvers import ADMMSettings, QPSolution, Status, ik, implicit
 from jaxcam.solvers.block_inverse import BlockPattern, block_inverse
 from jaxcam.solvers.fixed_point import FixedPointIteration
 from jaxcam.reduced import reduced_model
@@ -544,12 +544,21 @@ def _interior(W: jax.Array) -> jax.Array:
     return W[:, swing.interior_mask(W.shape[1] // 3)].reshape(W.shape[0], -1)
 
 
+IMPLICIT_TOL = 1e-12
+"""``plan_cam(diff="implicit")``: the tolerance (infinity norm of a step) of
+the iteration that solves the implicit derivative's linear system; it
+converges as fast as Algorithm 1 itself (geometrically, at the map's
+spectral radius)."""
+IMPLICIT_ITERS = 200
+"""... and its cap."""
+
+
 def plan_cam(model: PlannerModel, p: gait.GaitParams, st: gait.GaitStructure, method: str = "cam",
              settings: PlannerSettings | None = None, max_iter: int = 5, n_sw: int = 5,
              cam_ref: jax.Array | None = None, cam_rate_ref: jax.Array | None = None,
              midpoints: bool = True, limit_scale: jax.Array | None = None, start: PlanStart | None = None,
              give_up: bool = False, active: jax.Array | None = None,
-             check_start: jax.Array | bool = True) -> CAMPlan:
+             check_start: jax.Array | bool = True, diff: str = "none") -> CAMPlan:
     """Algorithm 1 (lines 8-21) for one gait; ``method`` in METHODS (static).
 
     ``midpoints`` (static): the swing QP's joint and Cartesian limits at the
@@ -583,9 +592,22 @@ def plan_cam(model: PlannerModel, p: gait.GaitParams, st: gait.GaitStructure, me
     batch whose plan the caller discards, so that it holds no one's loops
     (:func:`jaxcam.validate.plan_within_limits`' later rounds). Under ``vmap``
     the members that have converged are told the same inside the loop
-    (:class:`FixedPointIteration`'s ``pass_active``)."""
+    (:class:`FixedPointIteration`'s ``pass_active``).
+
+    ``diff`` (static): ``"none"``, JAX differentiates what it can of the
+    loop as it ran (forward mode through its iterations); ``"implicit"``,
+    the converged offsets and swing waypoints are differentiated by the
+    implicit function theorem at the fixed point of lines 8-21 in forward
+    and reverse mode (:func:`jaxcam.solvers.implicit.fixed_point`; the IK's
+    and the swing QPs' own implicit derivatives inside), with respect to
+    the gait parameters ``p``, the ``settings`` (the QP weights, the limit
+    scales), the CAM references and ``limit_scale``. Where the loop did not
+    converge the derivative is that of its last iterate's map, and
+    ``converged`` says so."""
     if method not in METHODS:
         raise ValueError(f"method = {method!r}: allowed {', '.join(METHODS)}")
+    if diff not in ("none", "implicit"):
+        raise ValueError(f"plan_cam diff = {diff!r}: allowed 'none', 'implicit'")
     s = PlannerSettings() if settings is None else settings
     use_swing = method in ("swing", "cam")
     use_offsets = method in ("ecmp", "cam")
@@ -600,8 +622,11 @@ def plan_cam(model: PlannerModel, p: gait.GaitParams, st: gait.GaitStructure, me
     cold = PlanStart.cold(model, p, st, n_sw, midpoints)
     checks = start is not None and n_iter > 0 and check_start is not False  # a static False compiles none
     given = tuple(cold if start is None else start)
+    # what the map reads beside its iterate (the implicit derivative's theta)
+    theta = (p, s, cam_ref, cam_rate_ref, scale, W0, given)
 
     def T(x, theta, on):
+        p, s, cam_ref, cam_rate_ref, scale, W0, given = theta
         delta, W, warm, check, jumped = x
         plan = dcm.plan_dcm(p, st, delta)  # line 10 (and 20 for the previous offsets)
         # lines 11-14. An iteration whose IK fails somewhere is discarded (below), so its
@@ -648,9 +673,30 @@ def plan_cam(model: PlannerModel, p: gait.GaitParams, st: gait.GaitStructure, me
         check0, x0 = jnp.asarray(False), given
     fp = FixedPointIteration(T, max_iter=n_iter + int(checks), distance=distance, keep_history=True,
                              pass_active=True)
-    res = fp.run((*x0, check0, jnp.asarray(False)), None, s.tol, active,
-                 budget=n_iter + check0.astype(jnp.int32) if checks else None)
-    delta, W, qp_last, _, jumped = res.x
+    budget = n_iter + check0.astype(jnp.int32) if checks else None
+
+    def loop(init, theta):
+        x0, check0, active, budget = init
+        res = fp.run((*x0, check0, jnp.asarray(False)), theta, theta[1].tol, active, budget=budget)
+        return res.x[:2], res
+
+    def map_at(x, theta, res):
+        """Lines 10-19 once more, from the converged state's QP warm starts. What
+        the loop never changes (the swing's fixed knots, all of it without a swing
+        QP) is the Section III swing of theta's gait, so that the fixed point
+        holds its derivative too."""
+        delta, W = x
+        W0 = theta[5]
+        W = jnp.where(swing.interior_mask(n_sw)[None, :, None], W, W0) if use_swing else W0
+        on = jnp.asarray(True)
+        return T((delta, W, res.x[2], jnp.asarray(False), jnp.asarray(False)), theta, on)[0][:2]
+
+    if diff == "implicit" and n_iter > 0:
+        (delta, W), res = implicit.fixed_point(loop, map_at, IMPLICIT_TOL, IMPLICIT_ITERS)(
+            (x0, check0, active, budget), theta)
+    else:
+        (delta, W), res = loop((x0, check0, active, budget), theta)
+    _, _, qp_last, _, jumped = res.x
 
     def iterations_only(h):
         """The loop's per-pass history without the check's pass (the first, where it ran)."""

@@ -13,8 +13,9 @@ jax.config.update("jax_enable_x64", True)
 # reorder, by test count, is off), so that two workers end together; the order
 # is that of the measured cold durations (issue 19, session 18: test_validate_mjx, whose
 # fixture runs the tiny sweep, first; test_sweep, which then loads its stored planners, last).
-OWN_GROUP = {"test_vmap_equals_loop_and_forward_derivative_matches_finite_differences": "test_planner_vmap"}
-LONGEST_FIRST = ["test_validate_mjx", "test_planner", "test_rollout", "test_pipeline", "test_admm", "test_ik",
+OWN_GROUP = {"test_vmap_equals_loop_and_forward_derivative_matches_finite_differences": "test_planner_vmap",
+             "test_implicit_derivative_of_the_converged_cam_plan_matches_central_differences": "test_planner_implicit"}
+LONGEST_FIRST = ["test_validate_mjx", "test_planner_implicit", "test_planner", "test_rollout", "test_pipeline", "test_admm", "test_ik",
                  "test_block_inverse", "test_dcm", "test_planner_vmap", "test_kinematics", "test_operators",
                  "test_cache", "test_sweep"]
 

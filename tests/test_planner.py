@@ -384,3 +384,68 @@ def test_a_gait_whose_iteration_0_is_out_of_reach_is_unreachable_whatever_its_st
     assert not bool(u.converged)
     np.testing.assert_array_equal(u.delta_e_xy, start.delta_e_xy)
     assert np.max(np.abs(np.asarray(u.delta_e_xy - c.delta_e_xy))) > 1e-3
+
+
+def _implicit_case(talos):
+    """The 2-step gait of the planner tests, CAM-aware to convergence (tol 1e-10),
+    as a function of (step length, CoM height): the offsets and swing waypoints,
+    with ``diff`` chosen, and whether it converged."""
+    model = planner.planner_model(talos)
+    p = gait.make_params(ST, step_length=0.2, t_ss=0.7, t_ds=0.2, t_settle=0.6, com_height=0.82)
+    settings = planner.PlannerSettings(tol=1e-10)
+
+    def out(theta, diff):
+        q = dataclasses.replace(p, step_length=jnp.full((ST.n_steps,), theta[0]), com_height=theta[1])
+        r = planner.plan_cam(model, q, ST, method="cam", settings=settings, max_iter=30, diff=diff)
+        return (r.delta_e_xy, r.W), r.converged
+
+    return out, jnp.array([0.2, 0.82])
+
+
+def _central_differences(out, theta, h):
+    """(d offsets, d W) / d theta_i, i = 0, 1, by central differences of the converged plans (one batch)."""
+    steps = jnp.concatenate([h * jnp.eye(2), -h * jnp.eye(2)])
+    (e, W), conv = jax.jit(jax.vmap(lambda d: out(theta + d, "none")))(steps)
+    assert bool(jnp.all(conv))
+    return (e[:2] - e[2:]) / (2 * h), (W[:2] - W[2:]) / (2 * h)
+
+
+def test_implicit_derivative_of_the_converged_cam_plan_matches_central_differences(talos):
+    """Forward mode through Algorithm 1 at its fixed point (plan_cam(diff="implicit"):
+    the IK's and the swing QPs' implicit derivatives inside the fixed point's),
+    in the step length: the offsets and the swing waypoints against central
+    differences of converged plans at two steps, to 1e-7 of their largest value
+    (measured: 6e-10)."""
+    out, theta = _implicit_case(talos)
+    (e0, W0), conv = jax.jit(lambda th: out(th, "none"))(theta)
+    assert bool(conv)
+    (e, W), (de, dW) = jax.jit(lambda th: jax.jvp(lambda t: out(t, "implicit")[0], (th,),
+                                                   (jnp.array([1.0, 0.0]),)))(theta)
+    np.testing.assert_array_equal(e, e0)  # the primal is the loop's, bit for bit
+    np.testing.assert_array_equal(W, W0)
+    for h in (1e-4, 1e-5):
+        fd_e, fd_W = _central_differences(out, theta, h)
+        np.testing.assert_allclose(de, fd_e[0], rtol=0, atol=1e-7 * float(jnp.max(jnp.abs(fd_e[0]))))
+        np.testing.assert_allclose(dW, fd_W[0], rtol=0, atol=1e-7 * float(jnp.max(jnp.abs(fd_W[0]))))
+
+
+@pytest.mark.slow
+def test_reverse_mode_of_the_converged_cam_plan_is_its_forward_mode(talos):
+    """jax.grad through Algorithm 1's fixed point equals the forward-mode
+    Jacobian contracted with the same cotangent, and both the central
+    differences, in the step length and the CoM height."""
+    out, theta = _implicit_case(talos)
+    rng = np.random.default_rng(0)
+    (e0, W0), _ = jax.jit(lambda th: out(th, "none"))(theta)
+    ce, cW = jnp.asarray(rng.normal(size=e0.shape)), jnp.asarray(rng.normal(size=W0.shape))
+
+    def loss(th):
+        e, W = out(th, "implicit")[0]
+        return jnp.sum(ce * e) + jnp.sum(cW * W)
+
+    g = jax.jit(jax.grad(loss))(theta)
+    J = jax.jit(jax.jacfwd(loss))(theta)
+    np.testing.assert_allclose(g, J, rtol=1e-10)
+    fd_e, fd_W = _central_differences(out, theta, 1e-5)
+    fd = jnp.einsum("ij,kij->k", ce, fd_e) + jnp.einsum("abc,kabc->k", cW, fd_W)
+    np.testing.assert_allclose(g, fd, rtol=1e-6)

@@ -635,7 +635,7 @@ POLISH_REFINE = 4
 solve's error about a thousandfold on the planner's swing QPs (delta 1e-8), so
 four leave the polished solution within 4e-13 (relative) of eight's with half
 the solves' products (measured in experiments/benchmarks/README.md, issue 19,
-session 22). The implicit derivative's solve, run once, keeps the default eight."""
+session 22). The implicit derivative solves exactly (:func:`_kkt_exact_solver`)."""
 
 
 def _kkt_scale(qp: QP) -> jax.Array:
@@ -687,14 +687,49 @@ def _kkt_solver(qp: QP, active, delta=1e-8, refine=8, scale=None):
     return solve
 
 
+def _kkt_exact_solver(qp: QP, active):
+    """The solve with the active-set KKT matrix K = [[P, A_a'], [A_a, 0]]
+    (identity rows for the inactive duals) that the implicit derivative
+    needs, without :func:`_kkt_solver`'s regularisation: the Schur complement
+    of the active rows, S = A_a M^-1 A_a' with M = P + rho A_a'A_a (positive
+    definite where the QP's solution is strict on the active set, P only
+    semidefinite included; adding rho A_a'(A_a w_x - r_y) = 0 to the first
+    block row leaves the solution as it is), both by Cholesky. The swing QPs'
+    K reaches a condition number of 1e11 (nearly dependent active rows),
+    where the regularised solve's refinements contract by about
+    1 - sigma_min / delta, next to nothing: the polish does not see it (its
+    active-set passes check the KKT residual), a derivative would
+    (experiments/benchmarks/README.md, issue 20). Formed once per
+    differentiated QP."""
+    A = as_operator(qp.A)
+    n, dt = qp.q.shape[0], qp.q.dtype
+    a = (active != 0).astype(dt)
+    Ad = a[:, None] * jax.vmap(A.mv, in_axes=1, out_axes=1)(jnp.eye(n, dtype=dt))  # A_a, (m, n)
+    AtA = Ad.T @ Ad
+    rho = jnp.max(jnp.abs(qp.P)) / jnp.maximum(jnp.max(jnp.abs(AtA)), jnp.finfo(dt).tiny)
+    LM = cho_factor(qp.P + rho * AtA, lower=True)
+    MiAt = cho_solve(LM, Ad.T)  # M^-1 A_a'
+    S = Ad @ MiAt
+    S = 0.5 * (S + S.T) + jnp.diag(1.0 - a) + 1e-14 * jnp.max(jnp.abs(jnp.diag(S))) * jnp.eye(S.shape[0], dtype=dt)
+    LS = cho_factor(S, lower=True)
+
+    def solve(rx, ry):
+        ry_a = a * ry
+        t = cho_solve(LM, rx + rho * (Ad.T @ ry_a))
+        u = cho_solve(LS, Ad @ t - ry_a)  # the active rows' duals, zero on the rest
+        return t - MiAt @ u, u + (1.0 - a) * ry
+
+    return solve
+
+
 def _implicit_core(solver: ADMM, qp: QP, s: ADMMSettings, init) -> QPSolution:
     """:meth:`ADMM.run` with ``diff="implicit"``: the solve, its (x, y)
     differentiated in qp, in both modes, by the implicit function theorem on
     the KKT conditions of the solution's active set
     (:func:`active_set_optimality`, :func:`jaxcam.solvers.implicit.root`), each
-    derivative one solve with the polish's KKT factorisation (symmetric;
-    identity rows for the inactive duals, whose derivative is zero). z = A x
-    takes its derivative from x and A."""
+    derivative one solve with the KKT matrix (:func:`_kkt_exact_solver`,
+    symmetric; identity rows for the inactive duals, whose derivative is
+    zero). z = A x takes its derivative from x and A."""
 
     def run(init, qp):
         s, warm = init
@@ -705,7 +740,7 @@ def _implicit_core(solver: ADMM, qp: QP, s: ADMMSettings, init) -> QPSolution:
         return active_set_optimality(*xy, qp, sol.active)
 
     def linear_solve(xy, qp, sol):
-        kkt = _kkt_solver(qp, sol.active)
+        kkt = _kkt_exact_solver(qp, sol.active)
         return (lambda matvec, b: kkt(*b)), None
 
     def z_jvp(xy, qp, sol, xy_dot, qp_dot):
