@@ -15,9 +15,9 @@ jax.config.update("jax_enable_x64", True)
 # fixture runs the tiny sweep, first; test_sweep, which then loads its stored planners, last).
 OWN_GROUP = {"test_vmap_equals_loop_and_forward_derivative_matches_finite_differences": "test_planner_vmap",
              "test_implicit_derivative_of_the_converged_cam_plan_matches_central_differences": "test_planner_implicit"}
-LONGEST_FIRST = ["test_validate_mjx", "test_planner_implicit", "test_planner", "test_rollout", "test_pipeline", "test_admm", "test_ik",
-                 "test_block_inverse", "test_dcm", "test_planner_vmap", "test_kinematics", "test_operators",
-                 "test_cache", "test_sweep"]
+LONGEST_FIRST = ["test_validate_mjx", "test_planner_implicit", "test_planner", "test_rollout", "test_pipeline",
+                 "test_admm", "test_ik", "test_block_inverse", "test_dcm", "test_planner_vmap", "test_kinematics",
+                 "test_operators", "test_cache", "test_sweep"]
 
 
 def pytest_collection_modifyitems(config, items):

@@ -410,12 +410,13 @@ def _central_differences(out, theta, h):
     return (e[:2] - e[2:]) / (2 * h), (W[:2] - W[2:]) / (2 * h)
 
 
+@pytest.mark.slow
 def test_implicit_derivative_of_the_converged_cam_plan_matches_central_differences(talos):
     """Forward mode through Algorithm 1 at its fixed point (plan_cam(diff="implicit"):
     the IK's and the swing QPs' implicit derivatives inside the fixed point's),
     in the step length: the offsets and the swing waypoints against central
     differences of converged plans at two steps, to 1e-7 of their largest value
-    (measured: 6e-10)."""
+    (measured: 1e-9). Slow (about 200 s, the JVP's compile): `pytest -m slow`."""
     out, theta = _implicit_case(talos)
     (e0, W0), conv = jax.jit(lambda th: out(th, "none"))(theta)
     assert bool(conv)

@@ -29,7 +29,6 @@ Differentiation (``diff=``):
 from __future__ import annotations
 
 import dataclasses
-import functools
 from typing import Any, Callable, NamedTuple
 
 import jax
@@ -45,11 +44,6 @@ class FixedPointResult(NamedTuple):
     converged: jax.Array  # bool: |x_{k+1} - x_k|_inf <= tol
     delta: jax.Array  # (max_iter,) |x_{k+1} - x_k|_inf per iteration, NaN after the last
     history: Any = None  # with keep_history: x_1 .. x_max_iter stacked (leading axis max_iter), x_k frozen after the last
-
-
-def _tree_inf_norm(a, b) -> jax.Array:
-    leaves = jax.tree_util.tree_leaves(jax.tree_util.tree_map(lambda u, v: jnp.max(jnp.abs(u - v), initial=0.0), a, b))
-    return functools.reduce(jnp.maximum, leaves, jnp.zeros(()))
 
 
 @dataclasses.dataclass(frozen=True)
@@ -75,7 +69,7 @@ class FixedPointIteration:
             raise ValueError(f"FixedPointIteration.max_iter = {self.max_iter}: must be >= 0")
 
     def _dist(self, a, b):
-        return _tree_inf_norm(a, b) if self.distance is None else self.distance(a, b)
+        return implicit.tree_inf_norm(a, b) if self.distance is None else self.distance(a, b)
 
     def _call(self, fun, x, theta, active):
         return fun(x, theta, active) if self.pass_active else fun(x, theta)

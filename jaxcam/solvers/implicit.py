@@ -32,6 +32,7 @@ statuses, counts, the active set) gets zero tangents.
 
 from __future__ import annotations
 
+import functools
 from typing import Any, Callable
 
 import jax
@@ -103,7 +104,7 @@ def richardson(tol, max_iter) -> LinearSolve:
             v, _, k = c
             # matvec(v) = (dT/dx) v - v, so (dT/dx) v - b = v + matvec(v) - b
             v_new = jax.tree_util.tree_map(lambda vi, mi, bi: vi + mi - bi, v, matvec(v), b)
-            return v_new, _tree_inf_norm(v_new, v), k + 1
+            return v_new, tree_inf_norm(v_new, v), k + 1
 
         v0 = jax.tree_util.tree_map(jnp.negative, b)
         v, _, _ = jax.lax.while_loop(lambda c: (c[1] > tol) & (c[2] < max_iter), step,
@@ -124,9 +125,7 @@ def fixed_point(solver: Callable, T: Callable, tol, max_iter) -> Callable:
     return root(solver, optimality, lambda x, theta, aux: (solve, solve))
 
 
-def _tree_inf_norm(a, b) -> jax.Array:
+def tree_inf_norm(a, b) -> jax.Array:
+    """max |a - b| over every leaf of two pytrees of one structure (0 for none)."""
     leaves = jax.tree_util.tree_leaves(jax.tree_util.tree_map(lambda u, v: jnp.max(jnp.abs(u - v), initial=0.0), a, b))
-    out = jnp.zeros(())
-    for leaf in leaves:
-        out = jnp.maximum(out, leaf)
-    return out
+    return functools.reduce(jnp.maximum, leaves, jnp.zeros(()))
