@@ -1,0 +1,125 @@
+"""The box-constrained augmented Lagrangian (jaxcam.solvers.box) on problems
+with known optima: a bound-active Rosenbrock, a disc, an infeasible set."""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from jaxcam.solvers.box import AugmentedLagrangian, BoxSettings, BoxStatus
+
+
+def _disc(x, theta):
+    """Maximise a' x on the disc |x| <= r (theta = (a, r)): x* = r a / |a|."""
+    a, r = theta
+    return -jnp.dot(a, x), jnp.array([r * r - jnp.dot(x, x)])
+
+
+def _rosenbrock(x, theta):
+    """Rosenbrock's valley, no constraint: on [-2, 0.5] x [-2, 2] the optimum is
+    on the bound x0 = 0.5 at x1 = 0.25 (the unconstrained one, (1, 1), is outside)."""
+    return (1.0 - x[0]) ** 2 + 100.0 * (x[1] - x[0] ** 2) ** 2, jnp.zeros(0)
+
+
+def test_bound_active_rosenbrock_is_solved_to_tolerance():
+    r = jax.jit(AugmentedLagrangian(_rosenbrock).run)(jnp.array([-1.2, 1.0]), jnp.array([-2.0, -2.0]),
+                                                      jnp.array([0.5, 2.0]))
+    assert int(r.status) == BoxStatus.SOLVED
+    # stationarity: d/dx1 = 200 (x1 - x0^2) = 0 at the bound x0 = 0.5; d/dx0 < 0 pushes onto it
+    np.testing.assert_allclose(r.x, [0.5, 0.25], atol=1e-6)
+    assert int(r.evaluations) < 100
+
+
+def test_a_nonlinear_constraint_is_met_with_its_multiplier():
+    """The disc: x* = r a / |a| and the KKT multiplier of r^2 - |x|^2 >= 0 is |a| / (2 r)."""
+    a, rad = jnp.array([1.0, 2.0]), 0.5
+    r = jax.jit(AugmentedLagrangian(_disc).run)(jnp.array([0.1, -0.1]), -jnp.ones(2), jnp.ones(2), (a, rad))
+    assert int(r.status) == BoxStatus.SOLVED
+    np.testing.assert_allclose(r.x, rad * a / jnp.linalg.norm(a), atol=1e-6)
+    np.testing.assert_allclose(r.multipliers, [float(jnp.linalg.norm(a)) / (2 * rad)], rtol=1e-4)
+    assert float(r.violation) <= 1e-6 and bool(r.start_feasible)
+
+
+def test_an_infeasible_start_is_reported_and_left():
+    """A start outside the disc is reported (start_feasible False) and the run
+    still ends at the optimum."""
+    a = jnp.array([1.0, 0.0])
+    r = AugmentedLagrangian(_disc).run(jnp.array([-0.9, 0.9]), -jnp.ones(2), jnp.ones(2), (a, 0.3))
+    assert not bool(r.start_feasible)
+    assert int(r.status) == BoxStatus.SOLVED
+    np.testing.assert_allclose(r.x, [0.3, 0.0], atol=1e-6)
+
+
+def test_an_empty_feasible_set_is_infeasible_not_a_crash():
+    def fun(x, theta):
+        return jnp.sum(x**2), jnp.array([-1.0 - jnp.sum(x**2)])  # c >= 0 nowhere
+
+    r = AugmentedLagrangian(fun).run(jnp.array([0.3]), -jnp.ones(1), jnp.ones(1))
+    assert int(r.status) == BoxStatus.INFEASIBLE
+    assert np.all(np.isfinite(np.asarray(r.x)))
+
+
+def test_a_start_where_the_functions_are_not_finite_is_a_numerical_error():
+    def fun(x, theta):
+        return jnp.log(x[0]), jnp.zeros(0)  # -inf at 0
+
+    r = AugmentedLagrangian(fun).run(jnp.array([0.0]), jnp.zeros(1), jnp.ones(1))
+    assert int(r.status) == BoxStatus.NUMERICAL_ERROR and int(r.evaluations) == 1
+
+
+def test_trial_points_that_are_not_finite_are_backtracked():
+    """f = (x - 0.9)^2 - 0.01 log(1 - x) is NaN beyond x = 1, inside the box
+    [0, 2]: the first full step lands there and the search backs off. The
+    optimum is the root of 2 x^2 - 3.8 x + 1.79 = 0 below 1."""
+    def fun(x, theta):
+        return (x[0] - 0.9) ** 2 - 0.01 * jnp.log(1.0 - x[0]), jnp.zeros(0)
+
+    r = AugmentedLagrangian(fun).run(jnp.array([0.0]), jnp.zeros(1), jnp.full(1, 2.0))
+    assert int(r.status) == BoxStatus.SOLVED
+    np.testing.assert_allclose(r.x, [(3.8 - np.sqrt(3.8**2 - 8 * 1.79)) / 4], atol=1e-7)
+
+
+def test_a_search_bounded_by_a_region_of_no_values_stalls_at_its_edge():
+    """f = -x, finite only for x <= 0.3 (beyond, the 'plan' does not exist): the
+    search closes in on x = 0.3 and stops there, STALLED, within step_tol of
+    the box."""
+    def fun(x, theta):
+        return jnp.where(x[0] <= 0.3, -x[0], jnp.nan), jnp.zeros(0)
+
+    s = BoxSettings(step_tol=1e-6)
+    r = AugmentedLagrangian(fun).run(jnp.array([0.0]), jnp.zeros(1), jnp.ones(1), None, s)
+    assert int(r.status) == BoxStatus.STALLED
+    assert 0.3 - 1e-5 <= float(r.x[0]) <= 0.3
+    assert int(r.evaluations) < 60
+
+
+def test_vmapped_run_is_the_loop_and_settings_do_not_recompile():
+    solver = AugmentedLagrangian(_disc)
+    traces = []
+
+    def run(x0, a, s):
+        traces.append(1)
+        return solver.run(x0, -jnp.ones(2), jnp.ones(2), (a, 0.5), s)
+
+    rng = np.random.default_rng(0)
+    X0, A = jnp.asarray(rng.uniform(-0.5, 0.5, (4, 2))), jnp.asarray(rng.normal(size=(4, 2)))
+    s = BoxSettings()
+    batched = jax.jit(jax.vmap(run, in_axes=(0, 0, None)))(X0, A, s)
+    one = jax.jit(run)
+    for i in range(4):
+        ri = one(X0[i], A[i], s)
+        for a, b in zip(batched, ri):
+            np.testing.assert_allclose(a[i], b, rtol=1e-12, atol=1e-12)
+    n = len(traces)
+    one(X0[0], A[0], s._replace(tol=1e-8, rho=3.0, max_evals=50))
+    assert len(traces) == n
+
+
+def test_bad_boxes_are_refused_with_the_entry():
+    solver = AugmentedLagrangian(_disc)
+    with pytest.raises(ValueError, match=r"bounds\[1\]"):
+        solver.run(jnp.zeros(2), jnp.array([-1.0, 1.0]), jnp.array([1.0, 1.0]), (jnp.ones(2), 1.0))
+    with pytest.raises(ValueError, match=r"bounds\[0\]"):
+        solver.run(jnp.zeros(2), jnp.array([-jnp.inf, 0.0]), jnp.array([1.0, 1.0]), (jnp.ones(2), 1.0))
+    with pytest.raises(ValueError, match="three"):
+        solver.run(jnp.zeros(3), jnp.zeros(2), jnp.ones(2), (jnp.ones(2), 1.0))
