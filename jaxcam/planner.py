@@ -694,6 +694,9 @@ def plan_cam(model: PlannerModel, p: gait.GaitParams, st: gait.GaitStructure, me
     if diff == "implicit" and n_iter > 0:
         (delta, W), res = implicit.fixed_point(loop, map_at, IMPLICIT_TOL, IMPLICIT_ITERS)(
             (x0, check0, active, budget), theta)
+    elif diff == "implicit":  # no iteration: the plan is its start, whose derivative needs no loop
+        _, res = loop(jax.lax.stop_gradient((x0, check0, active, budget)), jax.lax.stop_gradient(theta))
+        delta, W = x0[0], x0[1]  # (reverse mode cannot cross the loop's while, even one of no pass)
     else:
         (delta, W), res = loop((x0, check0, active, budget), theta)
     _, _, qp_last, _, jumped = res.x
