@@ -281,6 +281,76 @@ def _cmd_validate(args) -> int:
     return 0
 
 
+def _parse_bounds(items: list[str]) -> dict:
+    """--bounds key=lo:hi pairs."""
+    out = {}
+    for it in items or []:
+        k, sep, v = it.partition("=")
+        lo, sep2, hi = v.partition(":")
+        try:
+            if not (sep and sep2):
+                raise ValueError
+            out[k.strip()] = (float(lo), float(hi))
+        except ValueError:
+            raise ValueError(f"--bounds {it!r}: expected key=lo:hi, e.g. step_length=0.2:0.6") from None
+    return out
+
+
+def _cmd_optimize(args) -> int:
+    """Gait design by gradient: the best gait of a family under the robot's limits."""
+    import time
+
+    import numpy as np
+
+    from jaxcam import optimize, planner
+
+    loaded = _planner_inputs(args)
+    if loaded is None:
+        return 2
+    robot, st, params = loaded
+    vary = tuple(k.strip() for item in args.vary for k in item.split(",") if k.strip())
+    try:
+        if args.max_evals < 1:
+            raise ValueError(f"--max-evals {args.max_evals}: must be >= 1")
+        if args.per_interval < 1:
+            raise ValueError(f"--per-interval {args.per_interval}: must be >= 1")
+        if not 0.0 <= args.cop_margin < 0.1:
+            raise ValueError(f"--cop-margin {args.cop_margin}: allowed [0, 0.1) m")
+        t0 = time.perf_counter()
+        design = optimize.Design(planner.planner_model(robot), st, vary, args.objective, args.method,
+                                 args.max_iter, args.per_interval, not args.waypoints_only)
+        lo, hi = optimize.bounds(design, _parse_bounds(args.bounds))
+    except ValueError as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
+    theta = optimize.theta_of(params, cop_margin=args.cop_margin)
+    from jaxcam.solvers.box import BoxSettings
+
+    box = BoxSettings(tol=args.tol, constraint_tol=args.tol, max_evals=args.max_evals)
+    x0 = np.clip(design.start(params), lo, hi)
+    r, times = optimize.optimize(design, lo, hi, x0, theta, box)
+    out = {"gait": str(args.gait), "robot": robot.name, "method": args.method, "start": dict(zip(vary, x0.tolist())),
+           "bounds": {k: [a, b] for k, a, b in zip(vary, lo.tolist(), hi.tolist())},
+           **optimize.summary(design, r, times)}
+    out["seconds_per_evaluation"] = times["run_seconds"] / max(out["evaluations"], 1)
+    if not args.no_check:
+        out["hard_check"] = optimize.hard_check(robot, design, r.x, theta)
+    out["wall_seconds"] = time.perf_counter() - t0
+    Path(args.out).parent.mkdir(parents=True, exist_ok=True)
+    Path(args.out).write_text(json.dumps(out, indent=2))
+    if args.json:
+        print(json.dumps(out))
+        return 0
+    xs = ", ".join(f"{k} {v:.4g}" for k, v in out["x"].items())
+    check = f"; hard check: {out['hard_check']['reason']}" if "hard_check" in out else ""
+    what = f"speed {-out['f']:.3f} m/s" if args.objective == "speed" else f"CoP error RMS {out['f'] * 10:.2f} mm"
+    print(f"{robot.name}, {args.method}: {out['status']} after {out['evaluations']} evaluations "
+          f"({out['seconds_per_evaluation']:.1f} s each, compile {times['compile_seconds']:.0f} s): {xs}; {what}; "
+          f"smallest margin {min(out['constraints'].values()):.4f}{check}; wrote {args.out}")
+    # stalled: the search ended at the edge of the gaits the planner can reach (a feasible point)
+    return 0 if out["status"] in ("solved", "stalled") and out["violation"] <= args.tol else 1
+
+
 def _planner_arguments(parser, example_gait: str, max_iter: int, max_iter_help: str) -> None:
     """The arguments `plan` and `bench` share (what :func:`_planner_inputs` reads)."""
     parser.add_argument("gait", help=f"gait YAML, e.g. {example_gait}")
@@ -345,6 +415,20 @@ def build_parser() -> argparse.ArgumentParser:
     v.add_argument("--no-progress", action="store_true", help="no progress bar")
     v.add_argument("--json", action="store_true", help="print the results as one JSON object")
     v.set_defaults(func=_cmd_validate)
+    o = sub.add_parser("optimize", help="gait design by gradient: the best gait under the robot's limits")
+    _planner_arguments(o, "configs/gaits/sweep_walk.yaml", 30, "Algorithm 1 iterations at most per plan")
+    o.add_argument("--objective", default="speed", help="speed (maximise) | cop_error (minimise the RMS CoP error)")
+    o.add_argument("--vary", action="append", default=[], metavar="KEY[,KEY...]",
+                   help="design variables: gait keys (step_length, com_height, ds_share, ...) or Q1..Q4 (QP weight factors)")
+    o.add_argument("--bounds", action="append", default=[], metavar="KEY=LO:HI", help="a variable's box")
+    o.add_argument("--per-interval", type=int, default=4, help="dense samples per waypoint interval (the margins')")
+    o.add_argument("--cop-margin", type=float, default=0.0, help="m, the CoP's least distance to the sole's edge")
+    o.add_argument("--max-evals", type=int, default=60, help="plans with their derivative, at most")
+    o.add_argument("--tol", type=float, default=1e-4, help="stationarity and constraint tolerance")
+    o.add_argument("--no-check", action="store_true", help="skip the sweep's hard check of the result")
+    o.add_argument("--out", default="results/optimize.json", help="result JSON")
+    o.add_argument("--json", action="store_true", help="print the result as one JSON object")
+    o.set_defaults(func=_cmd_optimize)
     return p
 
 

@@ -92,6 +92,50 @@ class Runner:
         return self.env_steps / self.step_seconds if self.step_seconds > 0 else None
 
 
+def validate_gaits(robot, st: gait.GaitStructure, method: str, pb: gait.GaitParams,
+                   settings: planner.PlannerSettings, max_iter: int, per_interval: int, dt: float = 0.002,
+                   rollout_settings: rollout.RolloutSettings | None = None) -> list[dict]:
+    """MJX rollouts of a batch of gaits ``pb`` (leading axis; ``settings``
+    batched with them), each planned as the sweep plans it
+    (:func:`plan_on_grid`): the rollout's metrics and ``mjx_success`` per
+    gait (:func:`jaxcam.optimize` results off the sweep's grid)."""
+    n = int(np.shape(pb.t_ss)[0])
+    model = planner.planner_model(robot, structured=False)
+    rm = rollout.rollout_model(robot.mj_model, robot.leg_dof_idx, dt=dt)
+    durations = jax.vmap(lambda p: gait.waypoint_times(p, st)[-1])(pb)
+    n_plan = int(np.floor(float(jnp.max(durations)) / dt + 1e-9)) + 1
+    n_steps = n_plan + int(round(HOLD_SECONDS / dt))
+    times = jnp.arange(n_plan) * dt
+    planned = jax.device_get(jax.jit(jax.vmap(
+        lambda p, s: plan_on_grid(model, p, st, method, s, max_iter, per_interval, times)))(pb, settings))
+    runner = Runner(rm, n, n_steps, rollout_settings)
+    return [r for r, _ in roll_out_planned(runner, rm, planned, n, n_steps)]
+
+
+def roll_out_planned(runner: Runner, rm: rollout.RolloutModel, planned: dict, n: int, n_steps: int) -> list:
+    """The first ``n`` plans of a batch of :func:`plan_on_grid` rolled out:
+    per plan (metrics with ``plan_ik_ok`` and ``mjx_success``, and its
+    (reference, log) or None). A plan that blew up is not rolled out."""
+    one = [{k: v[j] for k, v in planned.items()} for j in range(n)]
+    finite = [all(np.all(np.isfinite(p[k])) for k in ("qpos", "qvel", "qacc")) for p in one]
+    go = [j for j in range(n) if finite[j]]
+    refs = [_cut(rm, one[j], n_steps) for j in go]
+    logs, met = runner(refs) if go else ([], [])
+    out = []
+    for j in range(n):
+        r = {"plan_ik_ok": bool(planned["ik_ok"][j])}
+        if finite[j]:
+            k = go.index(j)
+            r |= met[k]
+            kept = (refs[k], logs[k])
+        else:
+            r |= {key: np.nan for key in rollout.METRIC_KEYS} | {"mjx_ok": False, "mjx_fell": False}
+            kept = None
+        r["mjx_success"] = mjx_success(r)
+        out.append((r, kept))
+    return out
+
+
 # --- a single plan.npz ------------------------------------------------------------
 
 
@@ -244,23 +288,12 @@ def validate_sweep(folder: str | Path, n: int = 16, methods: tuple[str, ...] | N
             t0 = time.perf_counter()
             planned = jax.device_get(fn(pb, pset))
             plan_s += time.perf_counter() - t0
-            one = [{k: v[j] for k, v in planned.items()} for j in range(len(idx))]
-            finite = [all(np.all(np.isfinite(p[k])) for k in ("qpos", "qvel", "qacc")) for p in one]
-            go = [j for j in range(len(idx)) if finite[j]]  # a plan that blew up is not rolled out
-            refs = [_cut(rm, one[j], n_steps) for j in go]
-            logs, met = runner(refs) if go else ([], [])
-            for j, gi in enumerate(idx):
+            for gi, (r, k) in zip(idx, roll_out_planned(runner, rm, planned, len(idx), n_steps)):
                 g = gaits[gi]
-                r = {"gait_index": g, "method": method, "sweep_feasible": feasible.get((g, method), False),
-                     "plan_ik_ok": bool(planned["ik_ok"][j])}
-                if finite[j]:
-                    k = go.index(j)
-                    r |= met[k]
-                    kept[(g, method)] = (refs[k], logs[k])
-                else:
-                    r |= {key: np.nan for key in rollout.METRIC_KEYS} | {"mjx_ok": False, "mjx_fell": False}
-                r["mjx_success"] = mjx_success(r)
-                results.append(r)
+                results.append({"gait_index": g, "method": method, "sweep_feasible": feasible.get((g, method), False)}
+                               | r)
+                if k is not None:
+                    kept[(g, method)] = k
             _write_table(folder, results, methods)  # after every batch: an interrupted run keeps what it did
             if bar is not None:
                 bar.update(len(idx))

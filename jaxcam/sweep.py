@@ -299,7 +299,7 @@ def gait_batch(st: gait.GaitStructure, base: dict, rows: list[dict]) -> gait.Gai
 
 def plan_gaits(model: planner.PlannerModel, p: gait.GaitParams, st: gait.GaitStructure, method: str,
                settings: planner.PlannerSettings, max_iter: int, per_interval: int, batched: bool = False,
-               start: planner.PlanStart | None = None, continued: jax.Array | bool = True):
+               start: planner.PlanStart | None = None, continued: jax.Array | bool = True, midpoints: bool = True):
     """Algorithm 1 for one gait (a chunk with ``batched``), the limits held at the
     ``per_interval`` dense samples (:func:`jaxcam.validate.plan_within_limits`),
     from ``start`` (default cold; ``continued`` False where it is cold, so
@@ -311,7 +311,8 @@ def plan_gaits(model: planner.PlannerModel, p: gait.GaitParams, st: gait.GaitStr
     (:func:`chunk_pieces`)."""
     return validate.plan_within_limits(model, p, st, method, settings, max_iter,
                                        lambda p, cp: validate.interval_times(cp.plan.t, per_interval),
-                                       batched=batched, start=start, give_up=True, check_start=continued)
+                                       midpoints=midpoints, batched=batched, start=start, give_up=True,
+                                       check_start=continued)
 
 
 def continued_starts(model: planner.PlannerModel, pb: gait.GaitParams, st: gait.GaitStructure,
