@@ -416,7 +416,7 @@ def build_parser() -> argparse.ArgumentParser:
     v.add_argument("--json", action="store_true", help="print the results as one JSON object")
     v.set_defaults(func=_cmd_validate)
     o = sub.add_parser("optimize", help="gait design by gradient: the best gait under the robot's limits")
-    _planner_arguments(o, "configs/gaits/sweep_walk.yaml", 30, "Algorithm 1 iterations at most per plan")
+    _planner_arguments(o, "configs/gaits/short_walk.yaml", 30, "Algorithm 1 iterations at most per plan")
     o.add_argument("--objective", default="speed", help="speed (maximise) | cop_error (minimise the RMS CoP error)")
     o.add_argument("--vary", action="append", default=[], metavar="KEY[,KEY...]",
                    help="design variables: gait keys (step_length, com_height, ds_share, ...) or Q1..Q4 (QP weight factors)")

@@ -1,7 +1,7 @@
 """Gait design by gradient (jaxcam.optimize, `jaxcam optimize`): the design's
 map from its variables to the gait and the planner's weights, its checks at
-the boundary, and (slow) a design run to its optimum on the 2-step gait,
-confirmed by the sweep's hard checks."""
+the boundary, and (slow) a design run on the short walk, confirmed by the
+sweep's hard checks."""
 
 import jax.numpy as jnp
 import numpy as np
@@ -73,17 +73,20 @@ def test_cli_refuses_bad_arguments_before_planning(extra, match, capsys):
 
 
 @pytest.mark.slow
-def test_the_fastest_2_step_gait_is_found_at_a_limit_and_passes_the_hard_check(model, talos):
+def test_the_fastest_short_walk_is_found_at_the_edge_of_reach_and_passes_the_hard_check(model, talos):
     """Maximise the speed over the step length and the CoM height at t_ss 0.7 s,
-    t_ds 0.2 s: the start (0.2 m, 0.22 m/s) has margin everywhere, the optimum
-    has one margin at zero (the joint acceleration's, measured), and the
-    sweep's hard check of it is feasible. Slow (the optimizer's compile)."""
+    t_ds 0.2 s. The start (0.2 m, 0.22 m/s) has margin everywhere. The search
+    lowers the CoM and lengthens the step to where the IK no longer reaches
+    the plan (measured: 0.4566 m at a CoM height of 0.759 m, 0.507 m/s, the
+    joint margins 0.014, 55 evaluations), a region with no values, whose edge
+    it stops at (STALLED); the sweep's hard check of that gait is feasible.
+    Slow (the optimizer's compile, about 5 min): `pytest -m slow`."""
     d = optimize.Design(model, ST, ("step_length", "com_height"))
     lo, hi = optimize.bounds(d, {"step_length": (0.2, 0.6)})
     theta = optimize.theta_of(P)
     r, _ = optimize.optimize(d, lo, hi, d.start(P), theta)
-    assert int(r.status) == optimize.BoxStatus.SOLVED
+    assert int(r.status) in (optimize.BoxStatus.SOLVED, optimize.BoxStatus.STALLED)
     assert bool(r.start_feasible)
-    assert -float(r.f) > 0.3  # m/s, from 0.22
-    assert float(jnp.min(r.c)) == pytest.approx(0.0, abs=2e-4)
+    assert -float(r.f) > 0.45  # m/s, from 0.22
+    assert float(jnp.min(r.c)) >= 0.0 and float(r.violation) == 0.0
     assert optimize.hard_check(talos, d, r.x, theta)["reason"] == "feasible"

@@ -1,0 +1,207 @@
+"""Gait design beyond the grid (issue 20): from a sweep's frontier, the
+fastest gait at a few step durations by gradient, per method, each checked
+by the sweep's hard checks and an MJX rollout.
+
+For each method and step duration T, the start is the sweep's fastest
+feasible gait in the grid column nearest T. `jaxcam.optimize` then varies
+the step length with the double-support share, the CoM height, the swing
+height and the step width (and, for the methods with a swing QP, factors on
+the QP's four weights) at that step duration, to maximise the speed with
+every smooth margin at or above zero; all durations of a method are one
+vmapped run. The optimized gaits go through the sweep's own planner and
+verdict (`optimize.hard_check`) and through MJX (`mjx_validate.validate_gaits`).
+
+    python experiments/optimize_frontier.py results/sweep_default --durations 0.6,0.7,0.8 \
+        --out results/optimize_frontier
+
+writes table.csv, summary.json and frontier.png / .svg into --out. Run it
+from where the sweep ran (the sweep folder names its sweep file).
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import json
+import time
+from pathlib import Path
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from jaxcam import gait, mjx_validate, optimize, planner, sweep
+from jaxcam.robot import load_robot
+from jaxcam.solvers.box import BoxSettings
+from jaxcam.workers import worker_pool
+
+GAIT_VARY = ("step_length", "ds_share", "com_height", "swing_height", "step_width")
+
+
+def grid_starts(cfg, rows, method: str, durations: list[float]) -> list[dict]:
+    """Per duration: the sweep's fastest feasible gait of ``method`` in the grid
+    column nearest it (its row)."""
+    mine = [r for r in rows if r["method"] == method and r["feasible"]]
+    columns = np.unique([round(float(r["step_duration"]), 9) for r in mine])
+    out = []
+    for T in durations:
+        col = columns[np.argmin(np.abs(columns - T))]
+        best = max((r for r in mine if abs(float(r["step_duration"]) - col) < 1e-6), key=lambda r: r["speed"])
+        out.append(best)
+    return out
+
+
+def run_method(robot, cfg, st, base, pset, method, starts, box, upper):
+    """One vmapped optimization of every start of ``method``; the hard checks and MJX."""
+    model = planner.planner_model(robot)
+    vary = GAIT_VARY + (optimize.QP_WEIGHTS if method in ("swing", "cam") else ())
+    design = optimize.Design(model, st, vary, "speed", method, cfg.max_iter, cfg.per_interval)
+    params = [gait.make_params(st, **(base | cfg.rows[int(r["gait_index"])])) for r in starts]
+    pb = jax.tree_util.tree_map(lambda *a: jnp.stack(a), *params)
+    theta = optimize.DesignTheta(pb, pset, jnp.asarray(cfg.cop_margin), optimize.objectives.SmoothSettings())
+    x0 = np.stack([design.start(p) for p in params])
+    lo, hi = optimize.bounds(design, {"step_length": (0.05, upper)})
+    lo, hi = np.tile(lo, (len(starts), 1)), np.tile(hi, (len(starts), 1))
+    x0 = np.clip(x0, lo, hi)
+    r, times = optimize.optimize(design, lo, hi, x0, theta, box, batched=True)
+    t0 = time.perf_counter()
+    hard = optimize.hard_check(robot, design, r.x, theta, batched=True)
+    t_hard = time.perf_counter() - t0
+    # MJX: the optimized gaits planned as the sweep plans them, with their QP weights
+    pq, sq = jax.vmap(design.gait_and_settings)(r.x, theta)
+    t0 = time.perf_counter()
+    mjx = mjx_validate.validate_gaits(robot, st, method, pq, sq, cfg.max_iter, cfg.per_interval)
+    t_mjx = time.perf_counter() - t0
+    out = []
+    for i, start in enumerate(starts):
+        ri = jax.tree_util.tree_map(lambda a: a[i], r)
+        s = optimize.summary(design, ri, {})
+        speed_opt = float(jnp.mean(pq.step_length[i]) / (pq.t_ss[i] + pq.t_ds[i]))
+        out.append({
+            "method": method, "step_duration": float(start["step_duration"]),
+            "grid_speed": float(start["speed"]), "grid_step_length": float(start["step_length"]),
+            "grid_gait_index": int(start["gait_index"]),
+            "speed": speed_opt, "gain": speed_opt / float(start["speed"]) - 1.0,
+            **{f"x_{k}": v for k, v in s["x"].items()},
+            "status": s["status"], "evaluations": s["evaluations"], "violation": s["violation"],
+            **s["constraints"],
+            "hard_reason": hard[i]["reason"], "hard_feasible": hard[i]["reason"] == "feasible",
+            **{f"hard_{k}": hard[i][k] for k in ("qdot_ratio_max", "qddot_ratio_max", "torque_ratio_max",
+                                                  "friction_ratio_max", "cop_margin_min")},
+            "mjx_ok": bool(mjx[i]["mjx_ok"]), "mjx_success": bool(mjx[i]["mjx_success"]),
+            "mjx_cop_err_mean_x": mjx[i]["mjx_cop_err_mean_x"], "mjx_slip_max": mjx[i].get("mjx_slip_max"),
+        })
+    timing = {"compile_seconds": times["compile_seconds"], "run_seconds": times["run_seconds"],
+              "evaluations": int(jnp.sum(r.evaluations)), "hard_check_seconds": t_hard, "mjx_seconds": t_mjx}
+    return out, timing
+
+
+def method_job(folder: str, method: str, durations: list[float], max_evals: int, upper: float):
+    """One method's optimizations, hard checks and rollouts (a worker process's job)."""
+    import jax
+
+    jax.config.update("jax_enable_x64", True)
+    summary = json.loads((Path(folder) / "summary.json").read_text())
+    cfg = sweep.load_sweep(summary["sweep_file"])
+    rows = sweep.read_table(Path(folder) / "table.csv")
+    st, base, pset, _ = sweep._inputs(cfg)
+    box = BoxSettings(tol=1e-4, constraint_tol=1e-4, max_evals=max_evals)
+    return run_method(load_robot(cfg.robot), cfg, st, base, pset, method, grid_starts(cfg, rows, method, durations),
+                      box, upper)
+
+
+def frontier(rows, method):
+    """(durations, max feasible speed) of the sweep's columns for ``method``."""
+    best = {}
+    for r in rows:
+        if r["method"] == method and r["feasible"]:
+            T = round(float(r["step_duration"]), 9)
+            best[T] = max(best.get(T, 0.0), float(r["speed"]))
+    T = sorted(best)
+    return np.array(T), np.array([best[t] for t in T])
+
+
+def plot(rows, results, methods, out: Path):
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(7, 4.2))
+    colours = {"baseline": "tab:blue", "ecmp": "tab:green", "swing": "tab:purple", "cam": "tab:orange"}
+    for m in methods:
+        T, v = frontier(rows, m)
+        ax.plot(T, v, color=colours[m], lw=1.5, label=f"{m}: sweep frontier (grid)")
+        mine = [r for r in results if r["method"] == m]
+        for r in mine:
+            ok = r["hard_feasible"] and r["mjx_success"]
+            ax.annotate("", xy=(r["step_duration"], r["speed"]), xytext=(r["step_duration"], r["grid_speed"]),
+                        arrowprops=dict(arrowstyle="->", color=colours[m], lw=1.0))
+            ax.plot(r["step_duration"], r["speed"], "o" if ok else "x", color=colours[m], ms=7,
+                    mfc=colours[m] if ok else "none")
+        ax.plot([], [], "o", color=colours[m], label=f"{m}: optimized (hard check and MJX pass)")
+    ax.set_xlabel("step duration t_ss + t_ds (s)")
+    ax.set_ylabel("walking speed (m/s)")
+    ax.set_title("Fastest feasible gait: the sweep's grid against gait design by gradient")
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=8, loc="lower left")
+    fig.tight_layout()
+    paths = [out / "frontier.png", out / "frontier.svg"]
+    for p in paths:
+        fig.savefig(p, dpi=150)
+    plt.close(fig)
+    return paths
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("sweep_folder", help="a `jaxcam sweep` output folder (the main job's: results/sweep_default)")
+    ap.add_argument("--durations", default="0.6,0.7,0.8", help="step durations, s")
+    ap.add_argument("--methods", default="baseline,cam")
+    ap.add_argument("--max-evals", type=int, default=60)
+    ap.add_argument("--upper", type=float, default=0.7, help="the step length's upper bound, m")
+    ap.add_argument("--out", default="results/optimize_frontier")
+    args = ap.parse_args(argv)
+    folder, out = Path(args.sweep_folder), Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    durations = [float(x) for x in args.durations.split(",")]
+    methods = [m.strip() for m in args.methods.split(",")]
+    if not (folder / "summary.json").is_file() or not methods:
+        raise SystemExit(f"{folder}: not a sweep folder (no summary.json), or no --methods")
+    rows = sweep.read_table(folder / "table.csv")  # evaluated and inferred: the map's verdicts
+    results, timing = [], {}
+    t0 = time.perf_counter()
+    # one worker process per method, each pinned to a core: the methods' compiles side by side
+    with worker_pool(len(methods)) as pool:
+        jobs = {m: pool.submit(method_job, str(folder), m, durations, args.max_evals, args.upper) for m in methods}
+        for m in methods:
+            res, timing[m] = jobs[m].result()
+            results += res
+            print(json.dumps(timing[m]))
+            for r in res:
+                print(f"{m} T={r['step_duration']:.3f} s: grid {r['grid_speed']:.3f} m/s -> {r['speed']:.3f} m/s "
+                      f"({100 * r['gain']:+.1f} %), {r['status']}, {r['evaluations']} evaluations, hard check "
+                      f"{r['hard_reason']}, MJX {'ok' if r['mjx_success'] else 'FAILED'}")
+    keys = list(results[0])
+    for r in results[1:]:
+        keys += [k for k in r if k not in keys]
+    with open(out / "table.csv", "w", newline="") as fh:
+        w = csv.DictWriter(fh, fieldnames=keys)
+        w.writeheader()
+        w.writerows(results)
+    best = {m: {"grid": max(float(r["speed"]) for r in rows if r["method"] == m and r["feasible"]),
+                "optimized": max([r["speed"] for r in results if r["method"] == m and r["hard_feasible"]
+                                  and r["mjx_success"]], default=None)} for m in methods}
+    (out / "summary.json").write_text(json.dumps({"sweep": str(folder), "durations": durations, "best": best,
+                                                  "timing": timing, "wall_seconds": time.perf_counter() - t0},
+                                                 indent=2))
+    paths = plot(rows, results, methods, out)
+    print("best feasible speed, grid -> optimized: " + ", ".join(
+        f"{m} {b['grid']:.3f} -> {b['optimized'] if b['optimized'] is None else round(b['optimized'], 3)} m/s"
+        for m, b in best.items()) + f"; wrote {out / 'table.csv'}, {paths[0]}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
+
