@@ -76,7 +76,7 @@ def run_method(robot, cfg, st, base, pset, method, starts, box, upper):
     for i, start in enumerate(starts):
         ri = jax.tree_util.tree_map(lambda a: a[i], r)
         s = optimize.summary(design, ri, {})
-        speed_opt = float(jnp.mean(pq.step_length[i]) / (pq.t_ss[i] + pq.t_ds[i]))
+        speed_opt = float(optimize.objectives.speed(jax.tree_util.tree_map(lambda a: a[i], pq)))
         out.append({
             "method": method, "step_duration": float(start["step_duration"]),
             "grid_speed": float(start["speed"]), "grid_step_length": float(start["step_length"]),

@@ -34,7 +34,6 @@ import jax.numpy as jnp
 from jax.scipy.special import logsumexp
 
 from jaxcam import gait, planner, validate
-from jaxcam.rotations import rz
 from jaxcam.solvers import Status
 
 
@@ -137,8 +136,8 @@ def plan_outputs(model: planner.PlannerModel, p: gait.GaitParams, st: gait.GaitS
 
     # the samples where the motion is finite (as validate.metrics: a motion the IK
     # lost keeps finite margins, and derivative_ok says so)
-    ok = (jnp.all(jnp.isfinite(md.tau), axis=1) & jnp.all(jnp.isfinite(md.wrench.force), axis=(1, 2))
-          & jnp.all(jnp.isfinite(m.qvel), axis=1) & jnp.all(jnp.isfinite(m.qacc), axis=1))
+    ok = (validate.finite_dynamics(md) & jnp.all(jnp.isfinite(m.qvel), axis=1)
+          & jnp.all(jnp.isfinite(m.qacc), axis=1))
     legs = model.leg_dofs_full
     ratios = {
         "qdot": _ratio(m.qvel[:, legs], model.qd_max * s.qd_scale, ok),
@@ -149,8 +148,7 @@ def plan_outputs(model: planner.PlannerModel, p: gait.GaitParams, st: gait.GaitS
     fric = jnp.where(loaded & ok[:, None], md.friction, 0.0) / s.mu_scale
 
     ss = (m.support == gait.SUPPORT_LEFT) | (m.support == gait.SUPPORT_RIGHT)
-    centre, yaw = validate.stance_sole(p, st, m.t)
-    local = jnp.einsum("nji,nj->ni", jax.vmap(rz)(yaw)[:, :2, :2], m.cop[:, :2] - centre[:, :2])
+    local = validate.cop_in_stance_sole(p, st, m)
     half = model.sole_half[jnp.where(m.support == gait.SUPPORT_RIGHT, 1, 0)]  # (N, 2) the stance sole's
     edge = half - jnp.abs(local)  # (N, 2) distance to the nearer edge along the sole and across it
     inside = (ss & ok)[:, None] & jnp.ones(edge.shape, bool)

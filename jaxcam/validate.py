@@ -147,6 +147,19 @@ def stance_sole(p: gait.GaitParams, st: gait.GaitStructure, t: jax.Array):
     return centre, yaw
 
 
+def cop_in_stance_sole(p: gait.GaitParams, st: gait.GaitStructure, m: DenseMotion) -> jax.Array:
+    """(N, 2) the multi-body CoP in the stance sole's frame (along it, across it)
+    at each dense sample (meaningful in single support)."""
+    centre, yaw = stance_sole(p, st, m.t)
+    return jnp.einsum("nji,nj->ni", jax.vmap(rz)(yaw)[:, :2, :2], m.cop[:, :2] - centre[:, :2])
+
+
+def finite_dynamics(md: MotionDynamics) -> jax.Array:
+    """(N,) the samples whose joint torques and contact forces are finite (the
+    others: a motion the IK lost, whose warm starts diverged)."""
+    return jnp.all(jnp.isfinite(md.tau), axis=1) & jnp.all(jnp.isfinite(md.wrench.force), axis=(1, 2))
+
+
 def worst(x: jax.Array) -> jax.Array:
     """The largest of ``x``, a NaN (a sample the IK gave up on, whose warm start
     diverged) counted as +inf: XLA:CPU's max reductions do not promise to
@@ -162,16 +175,14 @@ def metrics(model: PlannerModel, p: gait.GaitParams, st: gait.GaitStructure, m: 
     w = ss.astype(m.t.dtype)
     n = jnp.maximum(w.sum(), 1.0)
     err = jnp.abs(m.cop[:, :2] - m.cop_ref[:, :2])
-    centre, yaw = stance_sole(p, st, m.t)
-    local = jnp.einsum("nji,nj->ni", jax.vmap(rz)(yaw)[:, :2, :2], m.cop[:, :2] - centre[:, :2])
-    margin = jnp.min(jnp.asarray(sole_half)[None] - jnp.abs(local), axis=1)
+    margin = jnp.min(jnp.asarray(sole_half)[None] - jnp.abs(cop_in_stance_sole(p, st, m)), axis=1)
     legs = model.leg_dofs_full
     qd_ratio = jnp.max(jnp.abs(m.qvel[:, legs]) / model.qd_max[None], axis=0)
     qdd_ratio = jnp.max(jnp.abs(m.qacc[:, legs]) / model.qdd_max[None], axis=0)
     md = motion_dynamics(model, m)
     # over the samples where the motion is finite: a failed motion (IK diverged) keeps
     # finite margins, its reason code says it failed, and no NaN reaches a reduction
-    ok = jnp.all(jnp.isfinite(md.tau), axis=1) & jnp.all(jnp.isfinite(md.wrench.force), axis=(1, 2))
+    ok = finite_dynamics(md)
     tau_ratio = jnp.max(jnp.where(ok[:, None], jnp.abs(md.tau[:, 6:]) / model.tau_max[None, 6:], 0.0), axis=0)
     loaded = jnp.any(md.wrench.share > 0.0, axis=1) & ok
     return {
