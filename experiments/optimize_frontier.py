@@ -7,8 +7,8 @@ feasible gait in the grid column nearest T. `jaxcam.optimize` then varies
 the step length with the double-support share, the CoM height, the swing
 height and the step width (and, for the methods with a swing QP, factors on
 the QP's four weights) at that step duration, to maximise the speed with
-every smooth margin at or above zero; all durations of a method are one
-vmapped run. The optimized gaits go through the sweep's own planner and
+every smooth margin at or above zero; the durations of a method run one
+after the other on one compiled optimizer. The optimized gaits go through the sweep's own planner and
 verdict (`optimize.hard_check`) and through MJX (`mjx_validate.validate_gaits`).
 
     python experiments/optimize_frontier.py results/sweep_default --durations 0.6,0.7,0.8 \
@@ -52,23 +52,35 @@ def grid_starts(cfg, rows, method: str, durations: list[float]) -> list[dict]:
 
 
 def run_method(robot, cfg, st, base, pset, method, starts, box, upper):
-    """One vmapped optimization of every start of ``method``; the hard checks and MJX."""
+    """The optimizations of every start of ``method``, one after the other on
+    one executable (the starts are numbers: no recompile); the hard checks
+    and MJX of all of them, batched."""
     model = planner.planner_model(robot)
     vary = GAIT_VARY + (optimize.QP_WEIGHTS if method in ("swing", "cam") else ())
     design = optimize.Design(model, st, vary, "speed", method, cfg.max_iter, cfg.per_interval)
     params = [gait.make_params(st, **(base | cfg.rows[int(r["gait_index"])])) for r in starts]
+    lo, hi = optimize.bounds(design, {"step_length": (0.05, upper)})
+    results, compile_s, run_s = [], 0.0, []
+    for p in params:
+        theta = optimize.DesignTheta(p, pset, jnp.asarray(cfg.cop_margin), optimize.objectives.SmoothSettings())
+        r, times = optimize.optimize(design, lo, hi, np.clip(design.start(p), lo, hi), theta, box)
+        results.append(r)
+        compile_s += times["compile_seconds"]
+        run_s.append(times["run_seconds"])
+        print(f"{method}: T = {float(p.t_ss + p.t_ds):.3f} s, {int(r.evaluations)} evaluations in "
+              f"{times['run_seconds']:.0f} s (compile {times['compile_seconds']:.0f} s)", flush=True)
+    # each run's answer: its last point where that meets every margin, else its best
+    # feasible point (a run cut short), else the start (nothing gained)
+    answers = [optimize.answer(ri) for ri in results]
+    xs = np.stack([x if x is not None else np.clip(design.start(p), lo, hi) for (x, _), p in zip(answers, params)])
+    r = jax.tree_util.tree_map(lambda *a: jnp.stack(a), *results)
     pb = jax.tree_util.tree_map(lambda *a: jnp.stack(a), *params)
     theta = optimize.DesignTheta(pb, pset, jnp.asarray(cfg.cop_margin), optimize.objectives.SmoothSettings())
-    x0 = np.stack([design.start(p) for p in params])
-    lo, hi = optimize.bounds(design, {"step_length": (0.05, upper)})
-    lo, hi = np.tile(lo, (len(starts), 1)), np.tile(hi, (len(starts), 1))
-    x0 = np.clip(x0, lo, hi)
-    r, times = optimize.optimize(design, lo, hi, x0, theta, box, batched=True)
     t0 = time.perf_counter()
-    hard = optimize.hard_check(robot, design, r.x, theta, batched=True)
+    hard = optimize.hard_check(robot, design, xs, theta, batched=True)
     t_hard = time.perf_counter() - t0
     # MJX: the optimized gaits planned as the sweep plans them, with their QP weights
-    pq, sq = jax.vmap(design.gait_and_settings)(r.x, theta)
+    pq, sq = jax.vmap(design.gait_and_settings, in_axes=(0, optimize.DesignTheta(0, None, None, None)))(xs, theta)
     t0 = time.perf_counter()
     mjx = mjx_validate.validate_gaits(robot, st, method, pq, sq, cfg.max_iter, cfg.per_interval)
     t_mjx = time.perf_counter() - t0
@@ -82,16 +94,17 @@ def run_method(robot, cfg, st, base, pset, method, starts, box, upper):
             "grid_speed": float(start["speed"]), "grid_step_length": float(start["step_length"]),
             "grid_gait_index": int(start["gait_index"]),
             "speed": speed_opt, "gain": speed_opt / float(start["speed"]) - 1.0,
-            **{f"x_{k}": v for k, v in s["x"].items()},
-            "status": s["status"], "evaluations": s["evaluations"], "violation": s["violation"],
-            **s["constraints"],
+            **{f"x_{k}": v for k, v in zip(design.vary, xs[i].tolist())},
+            "answer": answers[i][1], "status": s["status"], "evaluations": s["evaluations"], "violation": s["violation"],
+            "run_seconds": run_s[i], "seconds_per_evaluation": run_s[i] / max(s["evaluations"], 1),
+            **{f"last_{k}": v for k, v in s["constraints"].items()},  # the run's last point's smooth margins
             "hard_reason": hard[i]["reason"], "hard_feasible": hard[i]["reason"] == "feasible",
             **{f"hard_{k}": hard[i][k] for k in ("qdot_ratio_max", "qddot_ratio_max", "torque_ratio_max",
                                                   "friction_ratio_max", "cop_margin_min")},
             "mjx_ok": bool(mjx[i]["mjx_ok"]), "mjx_success": bool(mjx[i]["mjx_success"]),
             "mjx_cop_err_mean_x": mjx[i]["mjx_cop_err_mean_x"], "mjx_slip_max": mjx[i].get("mjx_slip_max"),
         })
-    timing = {"compile_seconds": times["compile_seconds"], "run_seconds": times["run_seconds"],
+    timing = {"compile_seconds": compile_s, "run_seconds": float(np.sum(run_s)),
               "evaluations": int(jnp.sum(r.evaluations)), "hard_check_seconds": t_hard, "mjx_seconds": t_mjx}
     return out, timing
 
@@ -129,6 +142,10 @@ def plot(rows, results, methods, out: Path):
 
     fig, ax = plt.subplots(figsize=(7, 4.2))
     colours = {"baseline": "tab:blue", "ecmp": "tab:green", "swing": "tab:purple", "cam": "tab:orange"}
+    # the grid's own bound: its longest step over the step duration (a frontier on it is the grid's, not the robot's)
+    L_max = max(float(r["step_length"]) for r in rows)
+    T_all = np.unique([float(r["step_duration"]) for r in rows])
+    ax.plot(T_all, L_max / T_all, color="0.6", ls="--", lw=1.0, label=f"grid edge: longest step {L_max:.2f} m / T")
     for m in methods:
         T, v = frontier(rows, m)
         ax.plot(T, v, color=colours[m], lw=1.5, label=f"{m}: sweep frontier (grid)")
@@ -140,11 +157,13 @@ def plot(rows, results, methods, out: Path):
             ax.plot(r["step_duration"], r["speed"], "o" if ok else "x", color=colours[m], ms=7,
                     mfc=colours[m] if ok else "none")
         ax.plot([], [], "o", color=colours[m], label=f"{m}: optimized (hard check and MJX pass)")
+        if any(not (r["hard_feasible"] and r["mjx_success"]) for r in mine):
+            ax.plot([], [], "x", color=colours[m], label=f"{m}: optimized, hard check or MJX fails")
     ax.set_xlabel("step duration t_ss + t_ds (s)")
     ax.set_ylabel("walking speed (m/s)")
     ax.set_title("Fastest feasible gait: the sweep's grid against gait design by gradient")
     ax.grid(alpha=0.3)
-    ax.legend(fontsize=8, loc="lower left")
+    ax.legend(fontsize=7, loc="upper right")
     fig.tight_layout()
     paths = [out / "frontier.png", out / "frontier.svg"]
     for p in paths:

@@ -333,8 +333,9 @@ def _cmd_optimize(args) -> int:
            "bounds": {k: [a, b] for k, a, b in zip(vary, lo.tolist(), hi.tolist())},
            **optimize.summary(design, r, times)}
     out["seconds_per_evaluation"] = times["run_seconds"] / max(out["evaluations"], 1)
-    if not args.no_check:
-        out["hard_check"] = optimize.hard_check(robot, design, r.x, theta)
+    x_answer, _ = optimize.answer(r)
+    if not args.no_check and x_answer is not None:
+        out["hard_check"] = optimize.hard_check(robot, design, x_answer, theta)
     out["wall_seconds"] = time.perf_counter() - t0
     Path(args.out).parent.mkdir(parents=True, exist_ok=True)
     Path(args.out).write_text(json.dumps(out, indent=2))
@@ -347,8 +348,13 @@ def _cmd_optimize(args) -> int:
     print(f"{robot.name}, {args.method}: {out['status']} after {out['evaluations']} evaluations "
           f"({out['seconds_per_evaluation']:.1f} s each, compile {times['compile_seconds']:.0f} s): {xs}; {what}; "
           f"smallest margin {min(out['constraints'].values()):.4f}{check}; wrote {args.out}")
-    # stalled: the search ended at the edge of the gaits the planner can reach (a feasible point)
-    return 0 if out["status"] in ("solved", "stalled") and out["violation"] <= args.tol else 1
+    if out["answer"] == "best_feasible":
+        print(f"the last point violates a margin by {out['violation']:.2g}: the answer is the best feasible point "
+              f"evaluated, {', '.join(f'{k} {v:.4g}' for k, v in out['x_feasible'].items())}")
+    # 0: a gait that meets every margin (and the hard check, where it ran); how the
+    # search ended (solved, stalled at the edge of reach, out of evaluations) is its status
+    checked = "hard_check" not in out or out["hard_check"]["reason"] == "feasible"
+    return 0 if out["answer"] != "none" and checked else 1
 
 
 def _planner_arguments(parser, example_gait: str, max_iter: int, max_iter_help: str) -> None:

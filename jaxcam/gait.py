@@ -285,6 +285,18 @@ def support_of_segments(st: GaitStructure) -> np.ndarray:
     return np.array(codes, dtype=np.int32)
 
 
+def stance_of_segments(st: GaitStructure) -> np.ndarray:
+    """(n_w - 1,) static index into :func:`footsteps`' ``pos`` of the stance
+    foothold of each waypoint segment in single support (step k stands on
+    F_{k-1} = pos[k]); 0 elsewhere (no single stance). With
+    :func:`support_of_segments` it labels a segment, so that a sample's
+    support and its stance sole come from the same segment index."""
+    idx = []
+    for kind, k in st.phases:
+        idx += [k if kind == "ss" else 0] * st.intervals(kind)
+    return np.array(idx, dtype=np.int32)
+
+
 def cop_waypoints(p: GaitParams, st: GaitStructure, fs: Footsteps | None = None) -> jax.Array:
     """(n_w, 3) desired CoP at the waypoint times, P of eq. (8)."""
     fs = footsteps(p, st) if fs is None else fs

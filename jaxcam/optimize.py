@@ -180,21 +180,44 @@ def optimize(design: Design, lo, hi, x0, theta: DesignTheta, settings: BoxSettin
     ``batched``: ``x0``, ``lo``, ``hi`` and ``theta.gait`` have a leading axis,
     one problem each, solved in one vmap (the rest of ``theta`` shared).
     Returns the solver's :class:`jaxcam.solvers.box.BoxResult` and the wall
-    times (compile, run) in seconds."""
+    times (compile, run) in seconds.
+
+    The solver holds the margins at ``constraint_tol`` or more (an augmented
+    Lagrangian ends up to ``constraint_tol`` on the violating side of a
+    constraint it converges to), so that a result within its tolerance has
+    every margin >= 0; the result's ``c`` and ``violation`` are the margins'
+    own."""
     s = BoxSettings(tol=1e-4, constraint_tol=1e-4, max_evals=60) if settings is None else settings
 
     def run(x0, lo, hi, theta, s):
-        return AugmentedLagrangian(design.fun).run(x0, lo, hi, theta, s)
+        def backed_off(x, theta):
+            f, c = design.fun(x, theta)
+            return f, c - s.constraint_tol
+
+        r = AugmentedLagrangian(backed_off).run(x0, lo, hi, theta, s)
+        c = r.c + s.constraint_tol
+        return r._replace(c=c, violation=jnp.maximum(0.0, -jnp.min(c)))
 
     if batched:
-        axes = DesignTheta(0, None, None, None)
-        run = jax.vmap(run, in_axes=(0, 0, 0, axes, None))
-    args = (jnp.asarray(x0), jnp.asarray(lo), jnp.asarray(hi), theta, s)
+        run = jax.vmap(run, in_axes=(0, 0, 0, DesignTheta(0, None, None, None), None))
+    args = (jnp.asarray(x0, float), jnp.asarray(lo, float), jnp.asarray(hi, float), theta, s)
     t0 = time.perf_counter()
-    exe = jax.jit(run).lower(*args).compile()
+    exe = _compiled(design, ("optimize", batched), run, args)
     t1 = time.perf_counter()
     r = jax.block_until_ready(exe(*args))
     return r, {"compile_seconds": t1 - t0, "run_seconds": time.perf_counter() - t1}
+
+
+def _compiled(design: Design, key, fn, args):
+    """``jax.jit(fn)`` compiled for ``args``, kept on ``design`` by ``key`` and
+    the arguments' shapes: a second call with new numbers (another start,
+    gait or settings) does not compile again."""
+    shapes = jax.tree_util.tree_map(lambda a: (jnp.shape(a), jnp.result_type(a)), args)
+    full = (key, jax.tree_util.tree_structure(args), tuple(jax.tree_util.tree_leaves(shapes)))
+    cache = design.__dict__.setdefault("_executables", {})  # a frozen dataclass: not through setattr
+    if full not in cache:
+        cache[full] = jax.jit(fn).lower(*args).compile()
+    return cache[full]
 
 
 def hard_check(robot, design: Design, x, theta: DesignTheta, batched: bool = False):
@@ -216,7 +239,8 @@ def hard_check(robot, design: Design, x, theta: DesignTheta, batched: bool = Fal
         return verdict(design.method, s, cp, m, met, theta.cop_margin)
 
     fn = jax.vmap(check, in_axes=(0, DesignTheta(0, None, None, None))) if batched else check
-    v = jax.device_get(jax.jit(fn)(jnp.asarray(x), theta))
+    args = (jnp.asarray(x, float), theta)
+    v = jax.device_get(_compiled(design, ("hard_check", batched, tuple(half.tolist())), fn, args)(*args))
     n = len(np.asarray(v["reason"]).reshape(-1))
     out = []
     for i in range(n):
@@ -224,6 +248,19 @@ def hard_check(robot, design: Design, x, theta: DesignTheta, batched: bool = Fal
         out.append({"reason": REASONS[int(vi["reason"][0])],
                     **{k: float(a[0]) for k, a in vi.items() if a.size == 1 and k != "reason"}})
     return out if batched else out[0]
+
+
+def answer(r) -> tuple[np.ndarray | None, str]:
+    """The design point a run answers, and which it is: its last point where
+    that meets every margin (``"last"``: a solved run, or one stalled at the
+    edge of reach), else the best point it evaluated that meets them all
+    (``"best_feasible"``: a run cut short by its budget while the
+    multipliers still let a margin be violated), else none (``"none"``)."""
+    if float(r.violation) == 0.0:
+        return np.asarray(r.x), "last"
+    if bool(r.feasible_found):
+        return np.asarray(r.x_feasible), "best_feasible"
+    return None, "none"
 
 
 def summary(design: Design, r, times: dict) -> dict:
@@ -240,5 +277,8 @@ def summary(design: Design, r, times: dict) -> dict:
         "evaluations": int(r.evaluations),
         "multiplier_updates": int(r.outer),
         "start_feasible": bool(r.start_feasible),
+        "x_feasible": dict(zip(design.vary, np.asarray(r.x_feasible).tolist())) if bool(r.feasible_found) else None,
+        "f_feasible": float(r.f_feasible) if bool(r.feasible_found) else None,
+        "answer": answer(r)[1],
         **times,
     }

@@ -544,13 +544,17 @@ def _interior(W: jax.Array) -> jax.Array:
     return W[:, swing.interior_mask(W.shape[1] // 3)].reshape(W.shape[0], -1)
 
 
-IMPLICIT_TOL = 1e-12
-"""``plan_cam(diff="implicit")``: the tolerance (infinity norm of a step) of
-the iteration that solves the implicit derivative's linear system; it
-converges as fast as Algorithm 1 itself (geometrically, at the map's
-spectral radius)."""
-IMPLICIT_ITERS = 200
-"""... and its cap."""
+IMPLICIT_TOL = 1e-11
+"""``plan_cam(diff="implicit")``: the relative residual (2-norm) to which
+restarted GMRES (:func:`jaxcam.solvers.implicit.gmres`) solves the implicit
+derivative's linear system (I - dT/dx) v = (dT/dtheta) dtheta. The map
+contracts slowly along a few directions at the frontier (a Richardson
+iteration, as Algorithm 1 itself converges, needed its cap of 200 products
+for a step-length tangent there); a Krylov space takes them out in a few."""
+IMPLICIT_RESTART = 20
+"""... the Krylov vectors per GMRES cycle (products of dT/dx per cycle, static) ..."""
+IMPLICIT_CYCLES = 5
+"""... and the cycles at most."""
 
 
 def plan_cam(model: PlannerModel, p: gait.GaitParams, st: gait.GaitStructure, method: str = "cam",
@@ -692,7 +696,8 @@ def plan_cam(model: PlannerModel, p: gait.GaitParams, st: gait.GaitStructure, me
         return T((delta, W, res.x[2], jnp.asarray(False), jnp.asarray(False)), theta, on)[0][:2]
 
     if diff == "implicit" and n_iter > 0:
-        (delta, W), res = implicit.fixed_point(loop, map_at, IMPLICIT_TOL, IMPLICIT_ITERS)(
+        solve = implicit.gmres(IMPLICIT_TOL, IMPLICIT_RESTART, IMPLICIT_CYCLES)
+        (delta, W), res = implicit.fixed_point(loop, map_at, solve)(
             (x0, check0, active, budget), theta)
     elif diff == "implicit":  # no iteration: the plan is its start, whose derivative needs no loop
         _, res = loop(jax.lax.stop_gradient((x0, check0, active, budget)), jax.lax.stop_gradient(theta))

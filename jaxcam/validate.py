@@ -43,6 +43,7 @@ class DenseMotion(NamedTuple):
     cam_rate: jax.Array  # (N, 3)
     ik_residual: jax.Array  # (N,)
     ik_converged: jax.Array
+    stance: jax.Array  # (N,) int: the stance foothold (footsteps' pos index) in single support, 0 elsewhere
 
 
 def _interp(t, T, Y):
@@ -90,14 +91,18 @@ def dense_motion_of(model: PlannerModel, p: gait.GaitParams, st: gait.GaitStruct
     q, qd, qdd, cam, cam_rate, res, ok = dynamics_along(
         model, p, st, W, c.x, c.xd, c.xdd, times, q0,
         keep=lambda wd: (wd.q, wd.qd, wd.qdd, wd.cam, wd.cam_rate, wd.ik_residual, wd.ik_converged), alive=alive)
-    support = jnp.asarray(gait.support_of_segments(st))[dcm.segment_index(plan.t, times)]
+    # a sample's support and its stance foothold from one segment index (a sample at a
+    # phase boundary then has the sole its support names, whatever the rounding)
+    seg = dcm.segment_index(plan.t, times)
+    support = jnp.asarray(gait.support_of_segments(st))[seg]
+    stance = jnp.asarray(gait.stance_of_segments(st))[seg]
     cop_ref = _interp(times, plan.t, plan.P)
     z0 = cop_ref[:, 2]
     f = model.mass * (c.xdd + jnp.array([0.0, 0.0, gait.GRAVITY]))  # eq. (5): m (x_ddot - g)
     cop = cop_on_contact_plane(c.x, f, cam_rate, z0)
     # the whole-body motion in the full model's MuJoCo layout (q_f at nominal)
     return DenseMotion(times, model.full_qpos(q), model.full_qvel(qd), model.full_qvel(qdd), support, c.x, c.xdd, cop_ref, _interp(times, plan.t, plan.E), cop, cam,
-                       cam_rate, res, ok)
+                       cam_rate, res, ok, stance)
 
 
 class MotionDynamics(NamedTuple):
@@ -131,26 +136,18 @@ def motion_dynamics(model: PlannerModel, m: DenseMotion) -> MotionDynamics:
     return MotionDynamics(*jax.vmap(one)(m.qpos, m.qvel, m.qacc, m.support, m.com, m.com_acc, m.cam_rate, m.cop))
 
 
-def stance_sole(p: gait.GaitParams, st: gait.GaitStructure, t: jax.Array):
-    """Centre (N, 3) and yaw (N,) of the stance sole at times t in single support
-    (the foothold the CoP must stay on)."""
+def stance_sole(p: gait.GaitParams, st: gait.GaitStructure, stance: jax.Array):
+    """Centre (N, 3) and yaw (N,) of the stance sole, the foothold the CoP must
+    stay on in single support, of the samples' ``stance`` indices
+    (:attr:`DenseMotion.stance`)."""
     fs = gait.footsteps(p, st)
-    table = gait.phase_table(p, st)
-    centre = jnp.broadcast_to(fs.pos[0], t.shape + (3,))
-    yaw = jnp.zeros_like(t)
-    for ph in table:
-        if ph.kind == "ss":
-            k = ph.step  # stance on F_{k-1} = pos[k]
-            inside = (t >= ph.start) & (t <= ph.start + ph.duration)
-            centre = jnp.where(inside[:, None], fs.pos[k], centre)
-            yaw = jnp.where(inside, fs.yaw[k], yaw)
-    return centre, yaw
+    return fs.pos[stance], fs.yaw[stance]
 
 
 def cop_in_stance_sole(p: gait.GaitParams, st: gait.GaitStructure, m: DenseMotion) -> jax.Array:
     """(N, 2) the multi-body CoP in the stance sole's frame (along it, across it)
     at each dense sample (meaningful in single support)."""
-    centre, yaw = stance_sole(p, st, m.t)
+    centre, yaw = stance_sole(p, st, m.stance)
     return jnp.einsum("nji,nj->ni", jax.vmap(rz)(yaw)[:, :2, :2], m.cop[:, :2] - centre[:, :2])
 
 

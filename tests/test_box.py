@@ -50,6 +50,26 @@ def test_an_infeasible_start_is_reported_and_left():
     np.testing.assert_allclose(r.x, [0.3, 0.0], atol=1e-6)
 
 
+def test_a_run_cut_short_keeps_its_best_feasible_point():
+    """The disc from inside, stopped after a few evaluations: the last point may
+    violate the constraint (the augmented Lagrangian allows it on the way);
+    x_feasible meets it, is the least f of the feasible points the run
+    evaluated, and the full run's optimum is at least as good. (The full run
+    ends within constraint_tol outside the disc: the augmented Lagrangian
+    closes in on a constraint from the side that violates it.)"""
+    a, rad = jnp.array([1.0, 2.0]), 0.5
+    run = jax.jit(AugmentedLagrangian(_disc).run)
+    full = run(jnp.array([0.1, -0.1]), -jnp.ones(2), jnp.ones(2), (a, rad))
+    for k in (2, 4, 6, 8):
+        r = run(jnp.array([0.1, -0.1]), -jnp.ones(2), jnp.ones(2), (a, rad), BoxSettings(max_evals=k))
+        assert bool(r.feasible_found) and int(r.evaluations) == k
+        f, c = _disc(r.x_feasible, (a, rad))
+        assert float(c[0]) >= 0.0 and float(f) == float(r.f_feasible)
+        assert float(r.f_feasible) >= float(full.f) - 1e-9
+        assert float(r.f_feasible) <= float(_disc(jnp.array([0.1, -0.1]), (a, rad))[0])  # the start is feasible
+    assert 0.0 < float(full.violation) <= 1e-6
+
+
 def test_an_empty_feasible_set_is_infeasible_not_a_crash():
     def fun(x, theta):
         return jnp.sum(x**2), jnp.array([-1.0 - jnp.sum(x**2)])  # c >= 0 nowhere
@@ -57,6 +77,7 @@ def test_an_empty_feasible_set_is_infeasible_not_a_crash():
     r = AugmentedLagrangian(fun).run(jnp.array([0.3]), -jnp.ones(1), jnp.ones(1))
     assert int(r.status) == BoxStatus.INFEASIBLE
     assert np.all(np.isfinite(np.asarray(r.x)))
+    assert not bool(r.feasible_found) and float(r.f_feasible) == np.inf
 
 
 def test_a_start_where_the_functions_are_not_finite_is_a_numerical_error():

@@ -91,7 +91,7 @@ def test_a_root_inside_another_roots_optimality_differentiates_in_both_modes():
         x, _ = jax.lax.scan(step, init, None, 200)
         return jax.lax.stop_gradient(x), ()
 
-    run = implicit.fixed_point(solver, T, 1e-14, 500)
+    run = implicit.fixed_point(solver, T, implicit.richardson(1e-14, 500))
     theta = jnp.array([0.3, -0.2])
     f = lambda th: jnp.sum(jnp.sin(run(jnp.zeros(2), th)[0]))  # noqa: E731
     for eps in (1e-4, 1e-6):
@@ -128,3 +128,52 @@ def test_richardson_solves_the_fixed_points_linear_system_and_its_transpose(rho)
     np.testing.assert_allclose(M @ v - v, b, atol=1e-12)
     vt = solve(lambda v: M.T @ v - v, b)
     np.testing.assert_allclose(M.T @ vt - vt, b, atol=1e-12)
+
+
+def test_gmres_solves_a_slow_fixed_points_system_in_few_products_and_pytrees():
+    """(M - I) v = b where M has eigenvalues at 0.99, 0.98 and the rest within
+    0.3 (a fixed point that contracts slowly along two directions): GMRES
+    restarted every 20 products solves it to 1e-12 of |b| in at most three
+    cycles, where Richardson's Neumann series would need log(1e-12) /
+    log(0.99), about 2,750 products; the same for the transpose and for b a pytree (the solve of
+    Algorithm 1's (offsets, swing waypoints))."""
+    rng = np.random.default_rng(5)
+    n = 40
+    Q, _ = np.linalg.qr(rng.normal(size=(n, n)))
+    eig = np.concatenate([[0.99, 0.98], 0.3 * rng.uniform(-1.0, 1.0, n - 2)])
+    M = jnp.asarray(Q @ np.diag(eig) @ Q.T + 0.05 * np.triu(rng.normal(size=(n, n)), 1) * (np.abs(eig) < 0.5))
+    b = jnp.asarray(rng.normal(size=n))
+    solve = implicit.gmres(1e-12, 20, 3)  # at most 60 products
+    for op in (lambda v: M @ v - v, lambda v: M.T @ v - v):
+        v = solve(op, b)
+        assert np.linalg.norm(op(v) - b) <= 1e-12 * np.linalg.norm(b)
+    tree = {"a": b[:10], "w": b[10:].reshape(5, 6)}
+    flat = lambda t: jnp.concatenate([t["a"], t["w"].ravel()])  # noqa: E731
+    unflat = lambda x: {"a": x[:10], "w": x[10:].reshape(5, 6)}  # noqa: E731
+    vt = solve(lambda t: unflat(M @ flat(t) - flat(t)), tree)
+    np.testing.assert_allclose(M @ flat(vt) - flat(vt), b, atol=1e-11)
+    # the same operator by Richardson: far from solved after as many products
+    v60 = implicit.richardson(0.0, 60)(lambda v: M @ v - v, b)
+    assert np.linalg.norm(M @ v60 - v60 - b) > 1e-2 * np.linalg.norm(b)
+
+
+def test_gmres_in_a_fixed_points_implicit_derivative_matches_finite_differences():
+    """The fixed point of x = 0.5 cos(y(x)) + theta, differentiated with the
+    GMRES solve in both modes, as with Richardson's above."""
+    inner = _solve_cubic()
+
+    def T(x, theta, aux):
+        return 0.5 * jnp.cos(inner(jnp.zeros(2), (1.0 + x[0] ** 2, x))[0]) + theta
+
+    def solver(init, theta):
+        x, _ = jax.lax.scan(lambda x, _: (T(x, theta, None), None), init, None, 200)
+        return jax.lax.stop_gradient(x), ()
+
+    run_g = implicit.fixed_point(solver, T, implicit.gmres(1e-13, 4, 5))
+    run_r = implicit.fixed_point(solver, T, implicit.richardson(1e-14, 500))
+    theta = jnp.array([0.3, -0.2])
+    f = lambda run: lambda th: jnp.sum(jnp.sin(run(jnp.zeros(2), th)[0]))  # noqa: E731
+    for eps in (1e-4, 1e-6):
+        check_grads(f(run_g), (theta,), order=1, modes=("fwd", "rev"), eps=eps, atol=1e-7, rtol=1e-7)
+    np.testing.assert_allclose(jax.grad(f(run_g))(theta), jax.grad(f(run_r))(theta), rtol=1e-11)
+    np.testing.assert_allclose(jax.jacfwd(f(run_g))(theta), jax.grad(f(run_g))(theta), rtol=1e-11)

@@ -73,20 +73,31 @@ def test_cli_refuses_bad_arguments_before_planning(extra, match, capsys):
 
 
 @pytest.mark.slow
-def test_the_fastest_short_walk_is_found_at_the_edge_of_reach_and_passes_the_hard_check(model, talos):
+def test_a_faster_short_walk_is_found_and_its_answer_passes_the_hard_check(model, talos):
     """Maximise the speed over the step length and the CoM height at t_ss 0.7 s,
     t_ds 0.2 s. The start (0.2 m, 0.22 m/s) has margin everywhere. The search
-    lowers the CoM and lengthens the step to where the IK no longer reaches
-    the plan (measured: 0.4566 m at a CoM height of 0.759 m, 0.507 m/s, the
-    joint margins 0.014, 55 evaluations), a region with no values, whose edge
-    it stops at (STALLED); the sweep's hard check of that gait is feasible.
-    Slow (the optimizer's compile, about 5 min): `pytest -m slow`."""
+    lowers the CoM and lengthens the step towards where the joint
+    acceleration limit and the IK's reach meet (measured: 0.4484 m at a CoM
+    height of 0.766 m, 0.498 m/s; session 24's search stopped STALLED at
+    0.4566 m, 0.759 m). Its answer (optimize.answer: the last point, or the
+    best feasible one of a run cut short) meets every margin and passes the
+    sweep's hard check. A second run from another start with other settings
+    uses the same executable (no compile). Slow (the optimizer's compile,
+    about 5 min): `pytest -m slow`."""
     d = optimize.Design(model, ST, ("step_length", "com_height"))
     lo, hi = optimize.bounds(d, {"step_length": (0.2, 0.6)})
     theta = optimize.theta_of(P)
     r, _ = optimize.optimize(d, lo, hi, d.start(P), theta)
-    assert int(r.status) in (optimize.BoxStatus.SOLVED, optimize.BoxStatus.STALLED)
+    assert int(r.status) in (optimize.BoxStatus.SOLVED, optimize.BoxStatus.STALLED, optimize.BoxStatus.MAX_ITER)
     assert bool(r.start_feasible)
-    assert -float(r.f) > 0.45  # m/s, from 0.22
-    assert float(jnp.min(r.c)) >= 0.0 and float(r.violation) == 0.0
-    assert optimize.hard_check(talos, d, r.x, theta)["reason"] == "feasible"
+    x, which = optimize.answer(r)
+    assert which in ("last", "best_feasible")
+    p, _ = d.gait_and_settings(jnp.asarray(x), theta)
+    assert float(optimize.objectives.speed(p)) > 0.49  # m/s, from 0.22
+    # every margin met: the last point's, or (x_feasible) each margin at least the back-off
+    assert float(r.violation) == 0.0 if which == "last" else (bool(r.feasible_found) and -float(r.f_feasible) > 0.49)
+    assert optimize.hard_check(talos, d, x, theta)["reason"] == "feasible"
+    again, times = optimize.optimize(d, lo, hi, d.start(P) + np.array([0.05, 0.0]), theta,
+                                     optimize.BoxSettings(max_evals=2))
+    assert times["compile_seconds"] < 1.0 and int(again.evaluations) == 2
+    assert len(d.__dict__["_executables"]) == 2  # the optimizer's and the hard check's

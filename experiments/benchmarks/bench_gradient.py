@@ -1,6 +1,7 @@
 """Benchmark: the cost of a derivative of a converged CAM-aware plan, against one plan.
 
-    python experiments/benchmarks/bench_gradient.py [--gait configs/gaits/sweep_walk.yaml] [--out DIR]
+    python experiments/benchmarks/bench_gradient.py [--gait configs/gaits/sweep_walk.yaml]
+        [--set step_length=0.43359375 --set t_ss=0.468 --set t_ds=0.132] [--out DIR]
 
 On Talos, one gait (the sweep's gait by default), one process, float64:
 
@@ -49,12 +50,17 @@ def timed(fn, args, repeat):
 def main():
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--gait", default="configs/gaits/sweep_walk.yaml")
+    ap.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                    help="override a gait number (the sweep's frontier gait at 0.6 s: the line above)")
     ap.add_argument("--max-iter", type=int, default=15)
     ap.add_argument("--repeat", type=int, default=3)
     ap.add_argument("--out", default="results/bench_gradient")
     args = ap.parse_args()
     model = planner.planner_model(load_robot("talos"))
     st, p0, _ = load_gait(args.gait)
+    for item in args.set:
+        k, v = item.split("=")
+        p0 = dataclasses.replace(p0, **{k: jnp.full_like(getattr(p0, k), float(v))})
     theta0 = jnp.array([float(jnp.mean(p0.step_length)), float(p0.t_ss), float(p0.com_height), 1.0])
 
     def gait_of(th):
@@ -80,6 +86,7 @@ def main():
         print(name, json.dumps(rows[name]))
     rows["peak_rss_mb"] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
     rows["gait"] = args.gait
+    rows["set"] = args.set
     print("\n| case | steady s | x plan | compile s |\n|---|---|---|---|")
     for name in cases:
         r = rows[name]

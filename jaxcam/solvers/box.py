@@ -37,6 +37,9 @@ the step radius (the largest move of a step) follows the steps taken, so
 that a search bounded by such a region (a gait the IK cannot reach, beyond
 the last reachable one) closes in on its edge and stops there (``STALLED``)
 instead of trying the same long step again and again.
+A run cut short (``MAX_ITER``, ``STALLED``) may end where the augmented
+Lagrangian still lets the constraints be violated; ``BoxResult.x_feasible``
+is the best point evaluated that meets every constraint (c >= 0 exactly).
 """
 
 from __future__ import annotations
@@ -89,6 +92,9 @@ class BoxResult(NamedTuple):
     violation: jax.Array  # max(0, -min c)
     stationarity: jax.Array  # inf norm of the projected gradient of the Lagrangian (normalised)
     start_feasible: jax.Array  # bool: c(x0) >= -constraint_tol (x0 projected onto the box)
+    x_feasible: jax.Array  # (n,) the evaluated point of least f with every c_i >= 0 (x0 if there is none)
+    f_feasible: jax.Array  # its f (inf if there is none)
+    feasible_found: jax.Array  # bool: some evaluated point had every c_i >= 0
 
 
 def _psi(c, lam, rho):
@@ -131,6 +137,8 @@ class _State(NamedTuple):
     outer: jax.Array
     status: jax.Array
     start_feasible: jax.Array
+    u_feasible: jax.Array  # the best strictly feasible point evaluated (BoxResult.x_feasible)
+    f_feasible: jax.Array
 
 
 @dataclasses.dataclass(frozen=True)
@@ -159,30 +167,43 @@ class AugmentedLagrangian:
 
         u0 = jnp.clip((x0 - lo) / width, 0.0, 1.0)
         n = u0.shape[0]
-        f, df, c, dc, ok = evaluate(u0)
-        m = c.shape[0]
-        lam, rho = jnp.zeros(m, u0.dtype), jnp.asarray(s.rho, u0.dtype)
-        L, g = _lagrangian(f, df, c, dc, lam, rho)
-        B = jnp.eye(n, dtype=u0.dtype)
-        viol = _violation(c)
-        st = _State(u0, f, df, c, dc, L, g, B, jnp.asarray(True), lam, rho, viol, u0, jnp.zeros_like(u0),
-                    jnp.ones((), u0.dtype), jnp.asarray(s.radius, u0.dtype),
-                    jnp.zeros((), jnp.int32), jnp.ones((), jnp.int32), jnp.zeros((), jnp.int32),
-                    jnp.where(ok, BoxStatus.RUNNING, BoxStatus.NUMERICAL_ERROR).astype(jnp.int32),
-                    viol <= s.constraint_tol)
-        st = jax.lax.cond(st.status == BoxStatus.RUNNING, lambda st: _next(st, s), lambda st: st, st)
+        m = jax.eval_shape(lambda u: self.fun(to_x(u), theta), u0)[1].shape[0]
+        z = jnp.zeros((), u0.dtype)
+        # the start is the loop's first trial: ``fun`` and its Jacobian appear once
+        # in the program (they are all of its compile time)
+        st = _State(u0, z, jnp.zeros(n, u0.dtype), jnp.zeros(m, u0.dtype), jnp.zeros((m, n), u0.dtype), z,
+                    jnp.zeros(n, u0.dtype), jnp.eye(n, dtype=u0.dtype), jnp.asarray(True), jnp.zeros(m, u0.dtype),
+                    jnp.asarray(s.rho, u0.dtype), z, u0, jnp.zeros_like(u0), jnp.ones((), u0.dtype),
+                    jnp.asarray(s.radius, u0.dtype), jnp.zeros((), jnp.int32), jnp.zeros((), jnp.int32),
+                    jnp.zeros((), jnp.int32), jnp.asarray(BoxStatus.RUNNING, jnp.int32), jnp.asarray(False),
+                    u0, jnp.asarray(jnp.inf, u0.dtype))
+
+        def start(st, f, df, c, dc, ok):
+            L, g = _lagrangian(f, df, c, dc, st.lam, st.rho)
+            viol = _violation(c)
+            st = st._replace(f=f, df=df, c=c, dc=dc, L=L, g=g, viol_last=viol, evaluations=st.evaluations + 1,
+                             status=jnp.where(ok, BoxStatus.RUNNING, BoxStatus.NUMERICAL_ERROR).astype(jnp.int32),
+                             start_feasible=viol <= s.constraint_tol)
+            return jax.lax.cond(st.status == BoxStatus.RUNNING, lambda st: _next(st, s), lambda st: st, st)
 
         def body(st):
             f, df, c, dc, ok = evaluate(st.ut)
-            return _after_trial(st, s, f, df, c, dc, ok)
+            # whatever the search does with it, a trial that meets every constraint and
+            # lowers f is the best feasible point so far (the answer of a run cut short)
+            better = ok & jnp.all(c >= 0.0) & (f < st.f_feasible)
+            st = st._replace(u_feasible=jnp.where(better, st.ut, st.u_feasible),
+                             f_feasible=jnp.where(better, f, st.f_feasible))
+            return jax.lax.cond(st.evaluations == 0, start, lambda st, *a: _after_trial(st, s, *a),
+                                st, f, df, c, dc, ok)
 
         def running(st):
-            return (st.status == BoxStatus.RUNNING) & (st.evaluations < s.max_evals)
+            return (st.status == BoxStatus.RUNNING) & (st.evaluations < jnp.maximum(s.max_evals, 1))
 
         st = jax.lax.while_loop(running, body, st)
         status = jnp.where(st.status == BoxStatus.RUNNING, BoxStatus.MAX_ITER, st.status).astype(jnp.int32)
         return BoxResult(to_x(st.u), st.f, st.c, st.lam, status, st.evaluations, st.outer, _violation(st.c),
-                         _stationarity(st), st.start_feasible)
+                         _stationarity(st), st.start_feasible, to_x(st.u_feasible), st.f_feasible,
+                         jnp.isfinite(st.f_feasible))
 
 
 def _value_and_jacobian(fun, u):

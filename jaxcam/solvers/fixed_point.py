@@ -170,5 +170,6 @@ def _implicit_run(solver: FixedPointIteration, x0, theta, tol) -> FixedPointResu
     def T(x, theta, aux):
         return solver._call(solver.fun, x, theta, on)[0]
 
-    x, rest = implicit.fixed_point(loop, T, solver.adjoint_tol, solver.adjoint_iters)((x0, tol), theta)
+    solve = implicit.richardson(solver.adjoint_tol, solver.adjoint_iters)
+    x, rest = implicit.fixed_point(loop, T, solve)((x0, tol), theta)
     return rest._replace(x=x)

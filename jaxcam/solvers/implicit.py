@@ -21,7 +21,9 @@ supplies its optimality function and its linear solve:
   solution's active set, solved by the polish's factorisation (symmetric);
 - :class:`jaxcam.solvers.fixed_point.FixedPointIteration`:
   F = T(x, theta) - x (:func:`fixed_point`), solved by iterating
-  v <- (dT/dx) v - b, which converges where T contracts;
+  v <- (dT/dx) v - b (:func:`richardson`), which converges where T contracts;
+  Algorithm 1's fixed point (:func:`jaxcam.planner.plan_cam`) by restarted
+  GMRES (:func:`gmres`), since its map contracts slowly along a few directions;
 - :func:`jaxcam.solvers.ik.whole_body_ik`: the task residual in the tangent
   space of the solution, through the normal equations (symmetric).
 
@@ -36,6 +38,7 @@ import functools
 from typing import Any, Callable
 
 import jax
+import jax.flatten_util
 import jax.numpy as jnp
 import numpy as np
 
@@ -114,14 +117,67 @@ def richardson(tol, max_iter) -> LinearSolve:
     return solve
 
 
-def fixed_point(solver: Callable, T: Callable, tol, max_iter) -> Callable:
+def gmres(tol, restart: int, max_cycles) -> LinearSolve:
+    """A :data:`LinearSolve` for any nonsingular operator: GMRES (Saad and
+    Schultz 1986) restarted every ``restart`` (static) Krylov vectors, until
+    the residual's 2-norm is at most ``tol`` times b's, or ``max_cycles``
+    cycles. Where dT/dx has a few eigenvalues near 1 (a fixed point that
+    contracts slowly along a few directions), :func:`richardson` needs
+    log(tol) / log(rho) products for the slowest of them, while a Krylov space
+    takes each such direction out in about one product. Arnoldi with
+    classical Gram-Schmidt done twice (orthogonal to round-off), the small
+    least-squares problem by ``jnp.linalg.lstsq``. A cycle always takes
+    ``restart`` products (a fixed-length loop, so that vmapped solves share
+    it); an exact solution found early (a zero Krylov vector) stays exact.
+    Its transpose is the same method with the transposed operator."""
+
+    def solve(matvec, b):
+        b_flat, unravel = jax.flatten_util.ravel_pytree(b)
+        A = lambda v: jax.flatten_util.ravel_pytree(matvec(unravel(v)))[0]  # noqa: E731
+        n, m = b_flat.shape[0], restart
+        b_norm = jnp.linalg.norm(b_flat)
+        stop = tol * b_norm
+
+        def cycle(c):
+            x, _, k = c
+            r = b_flat - A(x)
+            beta = jnp.linalg.norm(r)
+            V = jnp.zeros((m + 1, n), b_flat.dtype).at[0].set(r / jnp.where(beta > 0.0, beta, 1.0))
+            H = jnp.zeros((m + 1, m), b_flat.dtype)
+
+            def arnoldi(j, VH):
+                V, H = VH
+                w = A(V[j])
+                before = (jnp.arange(m + 1) <= j).astype(w.dtype)
+                h = (V @ w) * before
+                w = w - h @ V
+                h2 = (V @ w) * before  # the second pass: orthogonal to round-off
+                w, h = w - h2 @ V, h + h2
+                hn = jnp.linalg.norm(w)
+                V = V.at[j + 1].set(w / jnp.where(hn > 0.0, hn, 1.0))
+                return V, H.at[:, j].set(h.at[j + 1].set(hn))
+
+            V, H = jax.lax.fori_loop(0, m, arnoldi, (V, H))
+            e1 = jnp.zeros(m + 1, b_flat.dtype).at[0].set(beta)
+            y = jnp.linalg.lstsq(H, e1)[0]
+            x = x + jnp.where(beta > 0.0, y @ V[:m], 0.0)
+            return x, jnp.linalg.norm(b_flat - A(x)), k + 1
+
+        x0 = jnp.zeros_like(b_flat)
+        x, _, _ = jax.lax.while_loop(lambda c: (c[1] > stop) & (c[2] < max_cycles), cycle,
+                                     (x0, b_norm, jnp.zeros((), jnp.int32)))
+        return unravel(x)
+
+    return solve
+
+
+def fixed_point(solver: Callable, T: Callable, solve: LinearSolve) -> Callable:
     """:func:`root` for a fixed point x* = T(x*, theta, aux): F = T - x,
-    solved by :func:`richardson` (``tol``, ``max_iter``) in both modes."""
+    solved by ``solve`` (:func:`richardson` or :func:`gmres`) in both modes."""
 
     def optimality(x, theta, aux):
         return jax.tree_util.tree_map(jnp.subtract, T(x, theta, aux), x)
 
-    solve = richardson(tol, max_iter)
     return root(solver, optimality, lambda x, theta, aux: (solve, solve))
 
 
