@@ -60,10 +60,10 @@ def run_method(robot, cfg, st, base, pset, method, starts, box, upper):
     design = optimize.Design(model, st, vary, "speed", method, cfg.max_iter, cfg.per_interval)
     params = [gait.make_params(st, **(base | cfg.rows[int(r["gait_index"])])) for r in starts]
     lo, hi = optimize.bounds(design, {"step_length": (0.05, upper)})
+    x0s = [np.clip(design.start(p), lo, hi) for p in params]
     results, compile_s, run_s = [], 0.0, []
-    for p in params:
-        theta = optimize.DesignTheta(p, pset, jnp.asarray(cfg.cop_margin), optimize.objectives.SmoothSettings())
-        r, times = optimize.optimize(design, lo, hi, np.clip(design.start(p), lo, hi), theta, box)
+    for p, x0 in zip(params, x0s):
+        r, times = optimize.optimize(design, lo, hi, x0, optimize.theta_of(p, pset, cfg.cop_margin), box)
         results.append(r)
         compile_s += times["compile_seconds"]
         run_s.append(times["run_seconds"])
@@ -72,10 +72,9 @@ def run_method(robot, cfg, st, base, pset, method, starts, box, upper):
     # each run's answer: its last point where that meets every margin, else its best
     # feasible point (a run cut short), else the start (nothing gained)
     answers = [optimize.answer(ri) for ri in results]
-    xs = np.stack([x if x is not None else np.clip(design.start(p), lo, hi) for (x, _), p in zip(answers, params)])
+    xs = np.stack([x if x is not None else x0 for (x, _), x0 in zip(answers, x0s)])
     r = jax.tree_util.tree_map(lambda *a: jnp.stack(a), *results)
-    pb = jax.tree_util.tree_map(lambda *a: jnp.stack(a), *params)
-    theta = optimize.DesignTheta(pb, pset, jnp.asarray(cfg.cop_margin), optimize.objectives.SmoothSettings())
+    theta = optimize.theta_of(jax.tree_util.tree_map(lambda *a: jnp.stack(a), *params), pset, cfg.cop_margin)
     t0 = time.perf_counter()
     hard = optimize.hard_check(robot, design, xs, theta, batched=True)
     t_hard = time.perf_counter() - t0

@@ -272,17 +272,19 @@ def waypoint_times(p: GaitParams, st: GaitStructure) -> jax.Array:
     return jnp.concatenate(ts)
 
 
+def _per_segment(st: GaitStructure, value) -> np.ndarray:
+    """(n_w - 1,) int32: ``value(kind, k)`` of each phase, once per waypoint segment in it."""
+    return np.array([value(kind, k) for kind, k in st.phases for _ in range(st.intervals(kind))], dtype=np.int32)
+
+
 def support_of_segments(st: GaitStructure) -> np.ndarray:
     """(n_w - 1,) static support code of each waypoint segment."""
-    codes = []
-    for kind, k in st.phases:
-        if kind == "ss":
-            stance_left = st.swing_side(k) == "right"
-            code = SUPPORT_LEFT if stance_left else SUPPORT_RIGHT
-        else:
-            code = SUPPORT_DOUBLE
-        codes += [code] * st.intervals(kind)
-    return np.array(codes, dtype=np.int32)
+    def code(kind, k):
+        if kind != "ss":
+            return SUPPORT_DOUBLE
+        return SUPPORT_LEFT if st.swing_side(k) == "right" else SUPPORT_RIGHT  # the stance foot is the other
+
+    return _per_segment(st, code)
 
 
 def stance_of_segments(st: GaitStructure) -> np.ndarray:
@@ -291,10 +293,7 @@ def stance_of_segments(st: GaitStructure) -> np.ndarray:
     F_{k-1} = pos[k]); 0 elsewhere (no single stance). With
     :func:`support_of_segments` it labels a segment, so that a sample's
     support and its stance sole come from the same segment index."""
-    idx = []
-    for kind, k in st.phases:
-        idx += [k if kind == "ss" else 0] * st.intervals(kind)
-    return np.array(idx, dtype=np.int32)
+    return _per_segment(st, lambda kind, k: k if kind == "ss" else 0)
 
 
 def cop_waypoints(p: GaitParams, st: GaitStructure, fs: Footsteps | None = None) -> jax.Array:
