@@ -9,7 +9,8 @@ height and the step width (and, for the methods with a swing QP, factors on
 the QP's four weights) at that step duration, to maximise the speed with
 every smooth margin at or above zero; the durations of a method run one
 after the other on one compiled optimizer. The optimized gaits go through the sweep's own planner and
-verdict (`optimize.hard_check`) and through MJX (`mjx_validate.validate_gaits`).
+verdict (`optimize.hard_check`) and through MJX (`mjx_validate.validate_gaits`),
+the grid gaits they start from through MJX too.
 
     python experiments/optimize_frontier.py results/sweep_default --durations 0.6,0.7,0.8 \
         --out results/optimize_frontier
@@ -51,7 +52,7 @@ def grid_starts(cfg, rows, method: str, durations: list[float]) -> list[dict]:
     return out
 
 
-def run_method(robot, cfg, st, base, pset, method, starts, box, upper):
+def run_method(robot, cfg, st, base, pset, method, starts, box, upper, cop_margin):
     """The optimizations of every start of ``method``, one after the other on
     one executable (the starts are numbers: no recompile); the hard checks
     and MJX of all of them, batched."""
@@ -63,7 +64,7 @@ def run_method(robot, cfg, st, base, pset, method, starts, box, upper):
     x0s = [np.clip(design.start(p), lo, hi) for p in params]
     results, compile_s, run_s = [], 0.0, []
     for p, x0 in zip(params, x0s):
-        r, times = optimize.optimize(design, lo, hi, x0, optimize.theta_of(p, pset, cfg.cop_margin), box)
+        r, times = optimize.optimize(design, lo, hi, x0, optimize.theta_of(p, pset, cop_margin), box)
         results.append(r)
         compile_s += times["compile_seconds"]
         run_s.append(times["run_seconds"])
@@ -74,15 +75,22 @@ def run_method(robot, cfg, st, base, pset, method, starts, box, upper):
     answers = [optimize.answer(ri) for ri in results]
     xs = np.stack([x if x is not None else x0 for (x, _), x0 in zip(answers, x0s)])
     r = jax.tree_util.tree_map(lambda *a: jnp.stack(a), *results)
-    theta = optimize.theta_of(jax.tree_util.tree_map(lambda *a: jnp.stack(a), *params), pset, cfg.cop_margin)
+    theta = optimize.theta_of(jax.tree_util.tree_map(lambda *a: jnp.stack(a), *params), pset, cop_margin)
     t0 = time.perf_counter()
     hard = optimize.hard_check(robot, design, xs, theta, batched=True)
     t_hard = time.perf_counter() - t0
-    # MJX: the optimized gaits planned as the sweep plans them, with their QP weights
-    pq, sq = jax.vmap(design.gait_and_settings, in_axes=(0, optimize.DesignTheta(0, None, None, None)))(xs, theta)
+    # MJX: the grid gaits and the optimized gaits (their QP weights too), planned as
+    # the sweep plans them, in one batch: a grid gait the hard check passes may fail in MJX
+    # as well, and the gain counts only gaits that pass both
+    both = theta._replace(gait=jax.tree_util.tree_map(lambda a: jnp.concatenate([a, a]), theta.gait))
+    pq, sq = jax.vmap(design.gait_and_settings, in_axes=(0, optimize.DesignTheta(0, None, None, None)))(
+        jnp.concatenate([jnp.stack(x0s), xs]), both)
     t0 = time.perf_counter()
-    mjx = mjx_validate.validate_gaits(robot, st, method, pq, sq, cfg.max_iter, cfg.per_interval)
+    mjx_all = mjx_validate.validate_gaits(robot, st, method, pq, sq, cfg.max_iter, cfg.per_interval)
     t_mjx = time.perf_counter() - t0
+    n = len(starts)
+    mjx_grid, mjx = mjx_all[:n], mjx_all[n:]
+    pq = jax.tree_util.tree_map(lambda a: a[n:], pq)
     out = []
     for i, start in enumerate(starts):
         ri = jax.tree_util.tree_map(lambda a: a[i], r)
@@ -101,14 +109,28 @@ def run_method(robot, cfg, st, base, pset, method, starts, box, upper):
             **{f"hard_{k}": hard[i][k] for k in ("qdot_ratio_max", "qddot_ratio_max", "torque_ratio_max",
                                                   "friction_ratio_max", "cop_margin_min")},
             "mjx_ok": bool(mjx[i]["mjx_ok"]), "mjx_success": bool(mjx[i]["mjx_success"]),
-            "mjx_cop_err_mean_x": mjx[i]["mjx_cop_err_mean_x"], "mjx_slip_max": mjx[i].get("mjx_slip_max"),
+            "mjx_failed_on": failed_on(mjx[i]),
+            "mjx_cop_err_mean_x": mjx[i]["mjx_cop_err_mean_x"],
+            **{f"mjx_{k}": mjx[i].get(f"mjx_{k}") for k in mjx_validate.SUCCESS},
+            "grid_mjx_success": bool(mjx_grid[i]["mjx_success"]), "grid_mjx_failed_on": failed_on(mjx_grid[i]),
+            "grid_mjx_cop_err_mean_x": mjx_grid[i]["mjx_cop_err_mean_x"],
+            **{f"grid_mjx_{k}": mjx_grid[i].get(f"mjx_{k}") for k in mjx_validate.SUCCESS},
         })
     timing = {"compile_seconds": compile_s, "run_seconds": float(np.sum(run_s)),
               "evaluations": int(jnp.sum(r.evaluations)), "hard_check_seconds": t_hard, "mjx_seconds": t_mjx}
     return out, timing
 
 
-def method_job(folder: str, method: str, durations: list[float], max_evals: int, upper: float):
+def failed_on(m: dict) -> str:
+    """What an MJX rollout missed of :data:`jaxcam.mjx_validate.SUCCESS` ('' where it passed)."""
+    if not m["mjx_ok"]:
+        return "fell" if m.get("mjx_fell") else "no rollout"
+    return " ".join(f"{k} {float(m[f'mjx_{k}']):.4f}" for k, v in mjx_validate.SUCCESS.items()
+                    if not float(m[f"mjx_{k}"]) <= v)
+
+
+def method_job(folder: str, method: str, durations: list[float], max_evals: int, upper: float,
+               cop_margin: float | None):
     """One method's optimizations, hard checks and rollouts (a worker process's job)."""
     import jax
 
@@ -118,8 +140,9 @@ def method_job(folder: str, method: str, durations: list[float], max_evals: int,
     rows = sweep.read_table(Path(folder) / "table.csv")
     st, base, pset, _ = sweep._inputs(cfg)
     box = BoxSettings(tol=1e-4, constraint_tol=1e-4, max_evals=max_evals)
+    margin = cfg.cop_margin if cop_margin is None else cop_margin
     return run_method(load_robot(cfg.robot), cfg, st, base, pset, method, grid_starts(cfg, rows, method, durations),
-                      box, upper)
+                      box, upper, jnp.asarray(margin))
 
 
 def frontier(rows, method):
@@ -155,9 +178,12 @@ def plot(rows, results, methods, out: Path):
                         arrowprops=dict(arrowstyle="->", color=colours[m], lw=1.0))
             ax.plot(r["step_duration"], r["speed"], "o" if ok else "x", color=colours[m], ms=7,
                     mfc=colours[m] if ok else "none")
+            ax.plot(r["step_duration"], r["grid_speed"], "s", color=colours[m], ms=5,
+                    mfc=colours[m] if r["grid_mjx_success"] else "white")
         ax.plot([], [], "o", color=colours[m], label=f"{m}: optimized (hard check and MJX pass)")
         if any(not (r["hard_feasible"] and r["mjx_success"]) for r in mine):
             ax.plot([], [], "x", color=colours[m], label=f"{m}: optimized, hard check or MJX fails")
+        ax.plot([], [], "s", color=colours[m], ms=5, label=f"{m}: grid start (hollow: fails in MJX)")
     ax.set_xlabel("step duration t_ss + t_ds (s)")
     ax.set_ylabel("walking speed (m/s)")
     ax.set_title("Fastest feasible gait: the sweep's grid against gait design by gradient")
@@ -176,8 +202,11 @@ def main(argv=None) -> int:
     ap.add_argument("sweep_folder", help="a `jaxcam sweep` output folder (the main job's: results/sweep_default)")
     ap.add_argument("--durations", default="0.6,0.7,0.8", help="step durations, s")
     ap.add_argument("--methods", default="baseline,cam")
-    ap.add_argument("--max-evals", type=int, default=60)
+    ap.add_argument("--max-evals", type=int, default=100)
     ap.add_argument("--upper", type=float, default=0.7, help="the step length's upper bound, m")
+    ap.add_argument("--cop-margin", type=float, default=None,
+                    help="m: the multi-body CoP this far inside the stance sole, in the design and its hard check "
+                         "(default: the sweep's); the grid's starts keep the sweep's verdict")
     ap.add_argument("--out", default="results/optimize_frontier")
     args = ap.parse_args(argv)
     folder, out = Path(args.sweep_folder), Path(args.out)
@@ -191,7 +220,8 @@ def main(argv=None) -> int:
     t0 = time.perf_counter()
     # one worker process per method, each pinned to a core: the methods' compiles side by side
     with worker_pool(len(methods)) as pool:
-        jobs = {m: pool.submit(method_job, str(folder), m, durations, args.max_evals, args.upper) for m in methods}
+        jobs = {m: pool.submit(method_job, str(folder), m, durations, args.max_evals, args.upper,
+                                 args.cop_margin) for m in methods}
         for m in methods:
             res, timing[m] = jobs[m].result()
             results += res
@@ -199,7 +229,8 @@ def main(argv=None) -> int:
             for r in res:
                 print(f"{m} T={r['step_duration']:.3f} s: grid {r['grid_speed']:.3f} m/s -> {r['speed']:.3f} m/s "
                       f"({100 * r['gain']:+.1f} %), {r['status']}, {r['evaluations']} evaluations, hard check "
-                      f"{r['hard_reason']}, MJX {'ok' if r['mjx_success'] else 'FAILED'}")
+                      f"{r['hard_reason']}, MJX {'ok' if r['mjx_success'] else 'FAILED: ' + r['mjx_failed_on']} "
+                      f"(grid gait: {'ok' if r['grid_mjx_success'] else 'FAILED: ' + r['grid_mjx_failed_on']})")
     keys = list(results[0])
     for r in results[1:]:
         keys += [k for k in r if k not in keys]
@@ -207,16 +238,29 @@ def main(argv=None) -> int:
         w = csv.DictWriter(fh, fieldnames=keys)
         w.writeheader()
         w.writerows(results)
+    # the fastest gait per method: of the map (hard check), of the grid starts and of the
+    # optimized gaits that pass the hard check and MJX, and of the optimized gaits by the hard check
     best = {m: {"grid": max(float(r["speed"]) for r in rows if r["method"] == m and r["feasible"]),
+                "grid_mjx": max([r["grid_speed"] for r in results if r["method"] == m and r["grid_mjx_success"]],
+                                default=None),
+                "optimized_hard": max([r["speed"] for r in results if r["method"] == m and r["hard_feasible"]],
+                                      default=None),
                 "optimized": max([r["speed"] for r in results if r["method"] == m and r["hard_feasible"]
                                   and r["mjx_success"]], default=None)} for m in methods}
-    (out / "summary.json").write_text(json.dumps({"sweep": str(folder), "durations": durations, "best": best,
+    (out / "summary.json").write_text(json.dumps({"sweep": str(folder), "durations": durations,
+                                                  "cop_margin": args.cop_margin, "best": best,
                                                   "timing": timing, "wall_seconds": time.perf_counter() - t0},
                                                  indent=2))
     paths = plot(rows, results, methods, out)
-    print("best feasible speed, grid -> optimized: " + ", ".join(
-        f"{m} {b['grid']:.3f} -> {b['optimized'] if b['optimized'] is None else round(b['optimized'], 3)} m/s"
-        for m, b in best.items()) + f"; wrote {out / 'table.csv'}, {paths[0]}")
+
+    def v(x):
+        return "none" if x is None else f"{x:.3f}"
+
+    print("fastest gait, grid (map, hard check) -> optimized (hard check): " + ", ".join(
+        f"{m} {b['grid']:.3f} -> {v(b['optimized_hard'])} m/s" for m, b in best.items()))
+    print("fastest gait passing the hard check and MJX, grid starts -> optimized: " + ", ".join(
+        f"{m} {v(b['grid_mjx'])} -> {v(b['optimized'])} m/s" for m, b in best.items())
+        + f"; wrote {out / 'table.csv'}, {paths[0]}")
     return 0
 
 

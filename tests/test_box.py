@@ -114,6 +114,57 @@ def test_a_search_bounded_by_a_region_of_no_values_stalls_at_its_edge():
     assert int(r.evaluations) < 60
 
 
+def _kinked_disc(x, theta):
+    """The disc of _disc with a kink in its constraint just outside it: beyond
+    |x|^2 = r^2 + delta the constraint falls four times as fast (as a smooth
+    margin does where the swing QP's limit becomes active). The optimum and
+    its multiplier are the disc's; the kink is where the augmented
+    Lagrangian's first inner minimum lies (for delta < |a| / (2 r rho))."""
+    a, rad, delta = theta
+    q = jnp.dot(x, x)
+    return -jnp.dot(a, x), jnp.array([rad * rad - q - 3.0 * jnp.maximum(0.0, q - rad * rad - delta)])
+
+
+@pytest.mark.parametrize("delta", [0.01, 0.05, 0.1])
+@pytest.mark.parametrize("x0", [[0.1, -0.1], [0.0, 0.5], [-0.5, -0.5]])
+def test_a_kink_beside_the_constraint_does_not_hold_the_search(delta, x0):
+    """A search that collapses at a kink (no decrease along its direction down
+    to step_tol) takes the outer step there instead of creeping until
+    max_evals: session 25's solver spent all 200 evaluations at the kink from
+    7 of these 9 starts, never updating the multipliers that move the inner
+    minimum off it."""
+    a, rad = jnp.array([1.0, 2.0]), 0.5
+    r = jax.jit(AugmentedLagrangian(_kinked_disc).run)(jnp.array(x0), -jnp.ones(2), jnp.ones(2), (a, rad, delta),
+                                                       BoxSettings(max_evals=200))
+    assert int(r.status) == BoxStatus.SOLVED
+    np.testing.assert_allclose(r.x, rad * a / jnp.linalg.norm(a), atol=2e-6)
+    np.testing.assert_allclose(r.multipliers, [float(jnp.linalg.norm(a)) / (2 * rad)], rtol=1e-3)
+    assert int(r.evaluations) < 150
+
+
+def _kinked_corner(x, theta):
+    """Maximise 2 x0 + x1 on the unit disc less k max(0, x0 - x1): the optimum
+    (1, 1) / sqrt(2) is a corner of the feasible set, where the constraint's
+    gradient jumps (no smooth KKT point: SOLVED cannot be certified there)."""
+    return -(2.0 * x[0] + x[1]), jnp.array([1.0 - jnp.dot(x, x) - theta * jnp.maximum(0.0, x[0] - x[1])])
+
+
+@pytest.mark.parametrize("k", [5.0, 50.0])
+@pytest.mark.parametrize("x0", [[0.1, -0.1], [0.0, 0.5], [-0.5, -0.5]])
+def test_a_kinked_optimum_is_reached_by_the_best_feasible_point(k, x0):
+    """At a corner the quasi-Newton direction of one side leads across the kink;
+    the two-gradient direction leads along it. The best feasible point comes
+    within 1e-5 of the corner (session 25's solver crept at the kink outside
+    the disc, |x|^2 = 1.10, until max_evals from all 6 starts, its best
+    feasible point 0.5 or more from the corner)."""
+    r = jax.jit(AugmentedLagrangian(_kinked_corner).run)(jnp.array(x0), -jnp.ones(2), jnp.ones(2), k,
+                                                         BoxSettings(max_evals=200))
+    assert int(r.status) in (BoxStatus.STALLED, BoxStatus.MAX_ITER)
+    assert bool(r.feasible_found)
+    np.testing.assert_allclose(r.x_feasible, [2**-0.5, 2**-0.5], atol=1e-5)
+    assert float(r.f_feasible) <= -3.0 * 2**-0.5 + 2e-5
+
+
 def test_vmapped_run_is_the_loop_and_settings_do_not_recompile():
     solver = AugmentedLagrangian(_disc)
     traces = []

@@ -5,7 +5,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from jaxcam import gait, objectives, optimize, planner
+from jaxcam import gait, optimize, planner
 
 ST = gait.GaitStructure(n_steps=4, n_ss=16, n_ds=4, n_settle=4)
 

@@ -35,8 +35,22 @@ Outcomes are :class:`BoxStatus` codes, never exceptions: a trial point where
 f or c is not finite is backtracked like one that does not decrease L_A, and
 the step radius (the largest move of a step) follows the steps taken, so
 that a search bounded by such a region (a gait the IK cannot reach, beyond
-the last reachable one) closes in on its edge and stops there (``STALLED``)
-instead of trying the same long step again and again.
+the last reachable one) closes in on its edge instead of trying the same
+long step again and again.
+A line search that backtracks below ``step_tol`` has collapsed: L_A does not
+decrease along its direction at any step the trials resolve, at the edge of
+no values or at a kink (the plan is smooth only piecewise: on the short
+walk's frontier the acceleration margin's slope changes from about -27 to
+-200 per box width within 1e-4 of it). Where the last trial had values, the
+search starts again, once per point, along the two-gradient direction of
+:func:`_bundle`, a descent direction on both sides of the kink. A search
+that collapses otherwise, or after ``max_bundles`` such restarts since the
+last multiplier update, ends the inner minimisation: the outer step
+(multipliers and penalty) is taken there, with B and the radius reset, and
+where the point meets every constraint and the outer step would change
+nothing, the run ends ``STALLED``. (Session 25's solver stopped only at the
+edge of no values; at a kink its accepted steps shrank to round-off and the
+run spent its budget at one point.)
 A run cut short (``MAX_ITER``, ``STALLED``) may end where the augmented
 Lagrangian still lets the constraints be violated; ``BoxResult.x_feasible``
 is the best point evaluated that meets every constraint (c >= 0 exactly).
@@ -62,7 +76,7 @@ class BoxStatus(enum.IntEnum):
     INFEASIBLE = 3  # rho reached rho_max with the constraints still violated
     NUMERICAL_ERROR = 4  # f or c not finite at the start
     LINE_SEARCH_FAILED = 5  # no decrease along a descent direction (a non-smooth or noisy f)
-    STALLED = 6  # the steps fell below step_tol: a region where f or c is not finite bounds the search
+    STALLED = 6  # a line search fell below step_tol where the constraints are met (a kink, the edge of no values)
 
 
 class BoxSettings(NamedTuple):
@@ -78,7 +92,8 @@ class BoxSettings(NamedTuple):
     backtrack: float = 0.5  # step factor per backtracking trial
     max_backtrack: int = 30
     radius: float = 0.1  # the first step's largest move, a share of the box (then doubled or cut, below)
-    step_tol: float = 1e-6  # a step backtracked from no values to below this (inf norm, share of the box) stalls
+    step_tol: float = 1e-6  # a line search backtracked below this (inf norm, share of the box) has collapsed
+    max_bundles: int = 3  # two-gradient searches (_bundle) between multiplier updates
 
 
 class BoxResult(NamedTuple):
@@ -133,6 +148,8 @@ class _State(NamedTuple):
     alpha: jax.Array  # the trial's step along d
     radius: jax.Array  # the largest move of a step (inf norm, normalised)
     backtracks: jax.Array
+    bundled: jax.Array  # bool: d is the two-gradient direction of a collapsed search (_bundle)
+    bundles: jax.Array  # two-gradient searches since the last multiplier update
     evaluations: jax.Array
     outer: jax.Array
     status: jax.Array
@@ -174,7 +191,8 @@ class AugmentedLagrangian:
         st = _State(u0, z, jnp.zeros(n, u0.dtype), jnp.zeros(m, u0.dtype), jnp.zeros((m, n), u0.dtype), z,
                     jnp.zeros(n, u0.dtype), jnp.eye(n, dtype=u0.dtype), jnp.asarray(True), jnp.zeros(m, u0.dtype),
                     jnp.asarray(s.rho, u0.dtype), z, u0, jnp.zeros_like(u0), jnp.ones((), u0.dtype),
-                    jnp.asarray(s.radius, u0.dtype), jnp.zeros((), jnp.int32), jnp.zeros((), jnp.int32),
+                    jnp.asarray(s.radius, u0.dtype), jnp.zeros((), jnp.int32), jnp.asarray(False),
+                    jnp.zeros((), jnp.int32), jnp.zeros((), jnp.int32),
                     jnp.zeros((), jnp.int32), jnp.asarray(BoxStatus.RUNNING, jnp.int32), jnp.asarray(False),
                     u0, jnp.asarray(jnp.inf, u0.dtype))
 
@@ -249,35 +267,65 @@ def _direction(st: _State):
     return jnp.where(jnp.dot(d, g) < 0.0, d, -g * free)  # M is positive definite; this guards round-off
 
 
-def _next(st: _State, s: BoxSettings) -> _State:
+def _next(st: _State, s: BoxSettings, collapsed=False) -> _State:
     """From an accepted point: update the multipliers where L_A is stationary,
-    stop where the problem is solved or infeasible, else the next trial."""
+    stop where the problem is solved or infeasible, else the next trial.
+
+    ``collapsed``: the line search from st.u shrank below step_tol without a
+    decrease of L_A (module docstring): the inner minimisation has gone as
+    far as it can, and the outer step is taken as if L_A were stationary,
+    with B and the radius reset; where that would change nothing (the
+    constraints met to constraint_tol and their multipliers complementary)
+    the run ends STALLED."""
     pg = jnp.max(jnp.abs(_projected_gradient(st.u, st.g)), initial=0.0)
-    inner_done = pg <= s.tol
+    inner_done = (pg <= s.tol) | collapsed
     viol = _violation(st.c)
-    solved = inner_done & (viol <= s.constraint_tol) & (_stationarity(st) <= s.tol) & \
-        (jnp.max(jnp.abs(jnp.minimum(st.lam, jnp.maximum(st.c, 0.0))), initial=0.0) <= s.constraint_tol)
+    complementary = jnp.max(jnp.abs(jnp.minimum(st.lam, jnp.maximum(st.c, 0.0))), initial=0.0) <= s.constraint_tol
+    solved = inner_done & (viol <= s.constraint_tol) & (_stationarity(st) <= s.tol) & complementary
+    stalled = collapsed & ~solved & (viol <= s.constraint_tol) & complementary
     # multipliers and penalty (only where L_A is stationary and the problem not solved)
-    upd = inner_done & ~solved
+    upd = inner_done & ~solved & ~stalled
     lam = jnp.where(upd, jnp.maximum(0.0, st.lam - st.rho * st.c), st.lam)
     grow = upd & (viol > 0.25 * st.viol_last) & (viol > s.constraint_tol)
     rho = jnp.where(grow, st.rho * s.rho_growth, st.rho)
     infeasible = grow & (st.rho >= s.rho_max)
     L, g = _lagrangian(st.f, st.df, st.c, st.dc, lam, rho)
+    eye = jnp.eye(st.u.shape[0], dtype=st.u.dtype)
     st = st._replace(lam=lam, rho=rho, L=L, g=g, viol_last=jnp.where(upd, viol, st.viol_last),
-                     outer=st.outer + upd.astype(jnp.int32))
-    status = jnp.where(solved, BoxStatus.SOLVED, jnp.where(infeasible, BoxStatus.INFEASIBLE, st.status))
+                     outer=st.outer + upd.astype(jnp.int32),
+                     B=jnp.where(collapsed, eye, st.B), fresh=st.fresh | collapsed, bundled=jnp.asarray(False),
+                     radius=jnp.where(collapsed, jnp.maximum(st.radius, s.radius), st.radius),
+                     bundles=jnp.where(upd, 0, st.bundles))
+    status = jnp.where(solved, BoxStatus.SOLVED,
+                       jnp.where(infeasible, BoxStatus.INFEASIBLE,
+                                 jnp.where(stalled, BoxStatus.STALLED, st.status)))
     return _search(st)._replace(status=status.astype(jnp.int32))
 
 
-def _search(st: _State) -> _State:
-    """A new line search from st.u along :func:`_direction`, cut to the step
-    radius, full step first."""
-    d = _direction(st)
+def _search(st: _State, d=None) -> _State:
+    """A new line search from st.u along ``d`` (default :func:`_direction`),
+    cut to the step radius, full step first."""
+    d = _direction(st) if d is None else d
     size = jnp.max(jnp.abs(d), initial=0.0)
     d = d * jnp.minimum(1.0, st.radius / jnp.where(size > 0.0, size, 1.0))
     return st._replace(d=d, ut=jnp.clip(st.u + d, 0.0, 1.0), alpha=jnp.ones_like(st.alpha),
                        backtracks=jnp.zeros_like(st.backtracks))
+
+
+def _bundle(u, g, g_trial):
+    """The direction of a search that collapsed at u: minus the least-norm
+    convex combination w of L_A's gradient g at u and g_trial at the last
+    trial, within step_tol of u (across a kink where the two differ), with
+    the variables that w holds at a bound fixed. Since g'w >= |w|^2 and
+    g_trial'w >= |w|^2, it is a descent direction on both sides of the kink
+    (the two-sample case of gradient sampling; Burke, Lewis and Overton,
+    SIAM J. Optim. 15, 2005)."""
+    dg = g_trial - g
+    dd = jnp.dot(dg, dg)
+    tau = jnp.clip(-jnp.dot(g, dg) / jnp.where(dd > 0.0, dd, 1.0), 0.0, 1.0)
+    w = g + tau * dg
+    held = ((u <= 0.0) & (w > 0.0)) | ((u >= 1.0) & (w < 0.0))
+    return jnp.where(held, 0.0, -w)
 
 
 def _after_trial(st: _State, s: BoxSettings, f, df, c, dc, ok) -> _State:
@@ -303,7 +351,8 @@ def _after_trial(st: _State, s: BoxSettings, f, df, c, dc, ok) -> _State:
         radius = jnp.where(held, jnp.minimum(2.0 * st.radius, 1.0),
                            jnp.where(st.backtracks == 0, st.radius, jnp.maximum(moved_by, 1e-12)))
         new = st._replace(u=st.ut, f=f, df=df, c=c, dc=dc, L=L, g=g, B=jnp.where(curved, B, st.B),
-                          fresh=st.fresh & ~curved, evaluations=evaluations, radius=radius)
+                          fresh=st.fresh & ~curved, evaluations=evaluations, radius=radius,
+                          bundled=jnp.asarray(False))
         return _next(new, s)
 
     def backtracked(st):
@@ -314,16 +363,27 @@ def _after_trial(st: _State, s: BoxSettings, f, df, c, dc, ok) -> _State:
         shrink = jnp.where(ok & (curv > 0.0), -slope / jnp.where(curv > 0.0, 2.0 * curv, 1.0), 0.25)
         alpha = st.alpha * jnp.clip(shrink, 0.1, 0.5)
         failed = st.backtracks + 1 > s.max_backtrack
-        stalled = ~ok & (alpha * jnp.max(jnp.abs(st.d), initial=0.0) < s.step_tol)  # at the edge of no values
+        # the next trial would move less than step_tol: the search has collapsed (module
+        # docstring). Once per point, where the last trial had values, it starts again
+        # along the two-gradient direction (_bundle); else the outer step (_next)
+        collapsed = ~failed & (alpha * jnp.max(jnp.abs(st.d), initial=0.0) < s.step_tol)
+        d_bundle = _bundle(st.u, st.g, g)
+        bundle = collapsed & ok & ~st.bundled & (st.bundles < s.max_bundles) & \
+            (jnp.max(jnp.abs(d_bundle), initial=0.0) > s.tol)
         back = st._replace(alpha=alpha, backtracks=st.backtracks + 1, evaluations=evaluations,
                            ut=jnp.clip(st.u + alpha * st.d, 0.0, 1.0))
         # a failed search along a quasi-Newton direction starts again from B = I;
         # one from B = I is the end
         eye = jnp.eye(st.u.shape[0], dtype=st.u.dtype)
-        restart = _search(st._replace(B=eye, fresh=jnp.asarray(True), evaluations=evaluations))
-        out = jax.tree_util.tree_map(lambda r, k: jnp.where(failed, r, k), restart, back)
-        status = jnp.where(failed & st.fresh, BoxStatus.LINE_SEARCH_FAILED,
-                           jnp.where(stalled & ~failed, BoxStatus.STALLED, st.status))
+        restart = _search(st._replace(B=eye, fresh=jnp.asarray(True), evaluations=evaluations,
+                                      bundled=jnp.asarray(False)))
+        along = _search(st._replace(evaluations=evaluations, bundled=jnp.asarray(True), bundles=st.bundles + 1),
+                        d_bundle)
+        outer = _next(st._replace(evaluations=evaluations), s, collapsed=True)
+        out = jax.tree_util.tree_map(
+            lambda r, b, o, k: jnp.where(failed, r, jnp.where(bundle, b, jnp.where(collapsed, o, k))),
+            restart, along, outer, back)
+        status = jnp.where(failed & st.fresh, BoxStatus.LINE_SEARCH_FAILED, out.status)
         return out._replace(status=status.astype(jnp.int32))
 
     return jax.lax.cond(accept, accepted, backtracked, st)
