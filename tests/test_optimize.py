@@ -77,10 +77,9 @@ def test_a_faster_short_walk_is_found_and_its_answer_passes_the_hard_check(model
     """Maximise the speed over the step length and the CoM height at t_ss 0.7 s,
     t_ds 0.2 s. The start (0.2 m, 0.22 m/s) has margin everywhere. The search
     lowers the CoM and lengthens the step, past a kink of the joint
-    acceleration margin, to the IK's reach (measured in the CLI: after 80
-    evaluations its best feasible point is 0.4503 m at a CoM height of
-    0.764 m, 0.500 m/s; after 125 it ends STALLED at the edge of reach,
-    0.4693 m, 0.748 m, 0.521 m/s; this test's default budget is 60). Its answer (optimize.answer: the last point, or the
+    acceleration margin, to the IK's reach (measured in the CLI: after 95
+    evaluations it ends STALLED at the edge of reach, 0.4733 m at a CoM
+    height of 0.745 m, 0.526 m/s; this test's default budget is 60). Its answer (optimize.answer: the last point, or the
     best feasible one of a run cut short) meets every margin and passes the
     sweep's hard check. A second run from another start with other settings
     uses the same executable (no compile). Slow (the optimizer's compile,
