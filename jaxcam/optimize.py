@@ -34,7 +34,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from jaxcam import gait, objectives, planner, validate
-from jaxcam.solvers.box import AugmentedLagrangian, BoxSettings, BoxStatus
+from jaxcam.solvers.box import AugmentedLagrangian, BoxSettings, BoxStatus, violation
 
 QP_WEIGHTS = ("Q1", "Q2", "Q3", "Q4")
 VARIABLES: dict[str, tuple[float, float]] = {
@@ -196,7 +196,7 @@ def optimize(design: Design, lo, hi, x0, theta: DesignTheta, settings: BoxSettin
 
         r = AugmentedLagrangian(backed_off).run(x0, lo, hi, theta, s)
         c = r.c + s.constraint_tol
-        return r._replace(c=c, violation=jnp.maximum(0.0, -jnp.min(c)))
+        return r._replace(c=c, violation=violation(c))
 
     if batched:
         run = jax.vmap(run, in_axes=(0, 0, 0, DesignTheta(0, None, None, None), None))

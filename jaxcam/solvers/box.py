@@ -198,7 +198,7 @@ class AugmentedLagrangian:
 
         def start(st, f, df, c, dc, ok):
             L, g = _lagrangian(f, df, c, dc, st.lam, st.rho)
-            viol = _violation(c)
+            viol = violation(c)
             st = st._replace(f=f, df=df, c=c, dc=dc, L=L, g=g, viol_last=viol, evaluations=st.evaluations + 1,
                              status=jnp.where(ok, BoxStatus.RUNNING, BoxStatus.NUMERICAL_ERROR).astype(jnp.int32),
                              start_feasible=viol <= s.constraint_tol)
@@ -219,7 +219,7 @@ class AugmentedLagrangian:
 
         st = jax.lax.while_loop(running, body, st)
         status = jnp.where(st.status == BoxStatus.RUNNING, BoxStatus.MAX_ITER, st.status).astype(jnp.int32)
-        return BoxResult(to_x(st.u), st.f, st.c, st.lam, status, st.evaluations, st.outer, _violation(st.c),
+        return BoxResult(to_x(st.u), st.f, st.c, st.lam, status, st.evaluations, st.outer, violation(st.c),
                          _stationarity(st), st.start_feasible, to_x(st.u_feasible), st.f_feasible,
                          jnp.isfinite(st.f_feasible))
 
@@ -235,7 +235,8 @@ def _value_and_jacobian(fun, u):
     return (y[0], y[1:]), (J[0], J[1:])
 
 
-def _violation(c):
+def violation(c):
+    """max(0, -min c): how far the constraints c >= 0 are violated (0 for none)."""
     return jnp.maximum(0.0, -jnp.min(c, initial=jnp.inf))
 
 
@@ -279,7 +280,7 @@ def _next(st: _State, s: BoxSettings, collapsed=False) -> _State:
     the run ends STALLED."""
     pg = jnp.max(jnp.abs(_projected_gradient(st.u, st.g)), initial=0.0)
     inner_done = (pg <= s.tol) | collapsed
-    viol = _violation(st.c)
+    viol = violation(st.c)
     complementary = jnp.max(jnp.abs(jnp.minimum(st.lam, jnp.maximum(st.c, 0.0))), initial=0.0) <= s.constraint_tol
     solved = inner_done & (viol <= s.constraint_tol) & (_stationarity(st) <= s.tol) & complementary
     stalled = collapsed & ~solved & (viol <= s.constraint_tol) & complementary
