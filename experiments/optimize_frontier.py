@@ -122,11 +122,9 @@ def run_method(robot, cfg, st, base, pset, method, starts, box, upper, cop_margi
 
 
 def failed_on(m: dict) -> str:
-    """What an MJX rollout missed of :data:`jaxcam.mjx_validate.SUCCESS` ('' where it passed)."""
-    if not m["mjx_ok"]:
-        return "fell" if m.get("mjx_fell") else "no rollout"
-    return " ".join(f"{k} {float(m[f'mjx_{k}']):.4f}" for k, v in mjx_validate.SUCCESS.items()
-                    if not float(m[f"mjx_{k}"]) <= v)
+    """What an MJX rollout missed (:func:`jaxcam.mjx_validate.mjx_missed`), with the values ('' where it passed)."""
+    return " ".join(f"{k} {float(m[f'mjx_{k}']):.4f}" if k in mjx_validate.SUCCESS else k
+                    for k in mjx_validate.mjx_missed(m))
 
 
 def method_job(folder: str, method: str, durations: list[float], max_evals: int, upper: float,

@@ -195,9 +195,18 @@ each stance sole within 2 cm of its planned foothold, no motor at its torque lim
 for more than 20 ms, no loaded sole slipping more than 1 cm."""
 
 
+def mjx_missed(r: dict) -> list[str]:
+    """What one rollout's metrics missed of :data:`SUCCESS`: ``["fell"]`` or
+    ``["no rollout"]`` where it did not run through, else the names of the
+    criteria over their limit (a NaN misses); empty where it passed."""
+    if not bool(r["mjx_ok"]):
+        return ["fell" if r.get("mjx_fell") else "no rollout"]
+    return [k for k, v in SUCCESS.items() if not float(r[f"mjx_{k}"]) <= v]
+
+
 def mjx_success(r: dict) -> bool:
     """The MJX outcome of one rollout's metrics (:data:`SUCCESS`)."""
-    return bool(r["mjx_ok"]) and all(float(r[f"mjx_{k}"]) <= v for k, v in SUCCESS.items())
+    return not mjx_missed(r)
 
 
 def agreement(results: list[dict], methods: tuple[str, ...]) -> dict:
