@@ -85,7 +85,7 @@ def _cmd_dcm(args) -> int:
     from jaxcam.plots import plot_dcm_plan
 
     paths = plot_dcm_plan(plan, dense, t, out)
-    speed = float(params.step_length.mean() / (params.t_ss + params.t_ds))
+    speed = float(params.step_length.mean() / params.step_period)
     print(f"{st.n_steps} steps, {st.n_waypoints} waypoints, {t[-1]:.2f} s, {speed:.3f} m/s; wrote {out / 'dcm_plan.npz'}, {paths[0]}")
     return 0
 
@@ -94,7 +94,7 @@ def _planner_inputs(args):
     """(robot, structure, params) from --robot, the gait YAML and --set; None after
     printing the error (the field, the value, the allowed range) for bad input."""
     from jaxcam.gait import load_gait
-    from jaxcam.planner import METHODS
+    from jaxcam.planner import METHODS, require_plannable
     from jaxcam.robot import RobotConfigError, load_robot
 
     if args.method not in METHODS:
@@ -102,6 +102,7 @@ def _planner_inputs(args):
         return None
     try:
         st, params, _ = load_gait(args.gait, parse_sets(args.set))
+        require_plannable(st)
         robot = load_robot(args.robot)
     except (ValueError, RobotConfigError) as e:
         print(f"error: {e}", file=sys.stderr)

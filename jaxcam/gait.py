@@ -15,17 +15,29 @@ Timeline (every gait starts and ends at rest in double support):
     settle hold | shift to stance | SS_1 | DS_1 | SS_2 | ... | SS_n | shift to middle | settle hold
       t_settle      t_settle        t_ss   t_ds                t_ss     t_settle          t_settle
 
+A run (``structure.mode: run``) has a flight phase FL_k of t_flight between
+its stances instead of the double support, and no double support between
+steps: SS_1 | FL_1 | SS_2 | ... | FL_{n-1} | SS_n. Its first stance starts
+from the shift to stance (the run starts from standing) and its last ends in
+the shift to the middle (it stops there). In a stance between two flights
+the foot touches down at its start and takes off at its end; the speed of a
+straight run is L / (t_ss + t_flight).
+
 Footholds: F_-1 (initial right, or left if the left foot swings first) and
 F_0 (initial stance foot) at y = -+ w/2. Step k (1..n) moves the foot that
 stood on F_{k-2} to F_k = c_k + R(theta_k) (0, +-w/2, 0), with the centre
 line c_k = c_{k-1} + R(theta_k) (L_k, d_k, 0) + (0, 0, h_k) and heading
 theta_k = theta_{k-1} + turn_k; the last step's L_n is scaled by
 last_step_scale (0 brings the feet side by side at the end). The speed of a
-straight walk is L / (t_ss + t_ds); a paper "stride" is two steps.
+straight walk is L / (t_ss + t_ds) (``GaitParams.step_period``); a paper
+"stride" is two steps.
 
 Desired CoP (Sec. III): it stays on the stance foot in single support
 (moving heel to toe by +-heel_toe along the foot if asked) and moves
-linearly from foot to foot in double support.
+linearly from foot to foot in double support. A flight has no CoP: its
+waypoints carry the line from the take-off toe to the touch-down heel only so
+that every waypoint has a contact plane (:mod:`jaxcam.dcm` sets the eCMP to
+the CoM there, and nothing reads a CoP in flight).
 """
 
 from __future__ import annotations
@@ -42,6 +54,7 @@ import numpy as np
 import yaml
 
 SUPPORT_DOUBLE, SUPPORT_LEFT, SUPPORT_RIGHT, SUPPORT_FLIGHT = 0, 1, 2, 3
+MODES = ("walk", "run")
 GRAVITY = 9.81  # m/s^2, MuJoCo's default |gravity|
 
 
@@ -54,14 +67,24 @@ class GaitStructure:
     n_ds: int = 6  # per double-support phase
     n_settle: int = 10  # per settle phase (hold and shift, at start and end)
     first_swing: str = "right"
+    mode: str = "walk"  # "walk" (double support between steps) or "run" (flight between steps)
+    n_fl: int = 6  # waypoint intervals per flight phase (a run)
 
     def __post_init__(self):
-        for f in ("n_steps", "n_ss", "n_ds", "n_settle"):
+        for f in ("n_steps", "n_ss", "n_ds", "n_settle", "n_fl"):
             v = getattr(self, f)
             if not isinstance(v, (int, np.integer)) or v < 1:
                 raise ValueError(f"{f}: {v!r} must be an integer >= 1")
         if self.first_swing not in ("left", "right"):
             raise ValueError(f"first_swing: {self.first_swing!r} must be 'left' or 'right'")
+        if self.mode not in MODES:
+            raise ValueError(f"mode: {self.mode!r} must be one of {', '.join(MODES)}")
+        if self.running and self.n_steps < 2:
+            raise ValueError(f"n_steps: {self.n_steps} is too few for mode 'run' (a flight needs 2 steps or more)")
+
+    @property
+    def running(self) -> bool:
+        return self.mode == "run"
 
     @property
     def phases(self) -> tuple[tuple[str, int], ...]:
@@ -70,12 +93,13 @@ class GaitStructure:
         for k in range(1, self.n_steps + 1):
             ph.append(("ss", k))
             if k < self.n_steps:
-                ph.append(("ds", k))
+                ph.append(("fl" if self.running else "ds", k))
         ph += [("shift_out", self.n_steps), ("hold", self.n_steps)]
         return tuple(ph)
 
     def intervals(self, kind: str) -> int:
-        return {"hold": self.n_settle, "shift_in": self.n_settle, "shift_out": self.n_settle, "ss": self.n_ss, "ds": self.n_ds}[kind]
+        return {"hold": self.n_settle, "shift_in": self.n_settle, "shift_out": self.n_settle, "ss": self.n_ss, "ds": self.n_ds,
+                "fl": self.n_fl}[kind]
 
     @property
     def n_waypoints(self) -> int:
@@ -88,7 +112,8 @@ class GaitStructure:
 
 
 PER_STEP = ("step_length", "lateral_offset", "turn", "step_height")
-SCALARS = ("step_width", "t_ss", "t_ds", "t_settle", "swing_height", "com_height", "heel_toe", "last_step_scale")
+SCALARS = ("step_width", "t_ss", "t_ds", "t_settle", "swing_height", "com_height", "heel_toe", "last_step_scale",
+           "t_flight")
 
 
 @functools.partial(jax.tree_util.register_dataclass, data_fields=list(PER_STEP + SCALARS), meta_fields=[])
@@ -108,6 +133,13 @@ class GaitParams:
     com_height: jax.Array  # m, Delta z: VRP height above the eCMP, b = sqrt(Delta z / g)
     heel_toe: jax.Array  # m, CoP shift from heel to toe in single support (+-)
     last_step_scale: jax.Array  # the last step's length is step_length x this (0: it closes the feet)
+    t_flight: jax.Array  # s, flight time between stances (a run; 0 in a walk)
+
+    @property
+    def step_period(self):
+        """s, the time from one step's lift-off to the next's: t_ss + t_ds in a
+        walk, t_ss + t_flight in a run (the other is 0)."""
+        return self.t_ss + self.t_ds + self.t_flight
 
     @property
     def b(self):
@@ -128,6 +160,7 @@ DEFAULTS: dict[str, float] = {
     "com_height": 0.82,
     "heel_toe": 0.0,
     "last_step_scale": 1.0,
+    "t_flight": 0.0,
 }
 
 # (low, high, inclusive-low) allowed ranges, SI units
@@ -144,6 +177,7 @@ RANGES: dict[str, tuple[float, float, bool]] = {
     "com_height": (0.0, 3.0, False),
     "heel_toe": (0.0, 0.2, True),
     "last_step_scale": (0.0, 1.0, True),
+    "t_flight": (0.0, 2.0, True),
 }
 
 
@@ -184,6 +218,16 @@ def check_params(structure: GaitStructure, **values: Any) -> dict[str, np.ndarra
             rng = f"[{lo}, {hi}]" if incl else f"({lo}, {hi}]"
             raise ValueError(f"{name}: {v!r} is outside the allowed range {rng}")
         out[name] = arr
+    if structure.running:
+        if not out["t_flight"] > 0.0:
+            raise ValueError(f"t_flight: {float(out['t_flight'])!r} must be > 0 in a run (structure.mode: run); "
+                             "allowed (0.0, 2.0]")
+        if "t_ds" in values and out["t_ds"] != 0.0:
+            raise ValueError(f"t_ds: {float(out['t_ds'])!r}: a run has no double support between steps "
+                             "(structure.mode: run); its stances are t_ss and its flights t_flight")
+        out["t_ds"] = np.asarray(0.0)  # so that a step lasts t_ss + t_ds + t_flight in both modes
+    elif out["t_flight"] != 0.0:
+        raise ValueError(f"t_flight: {float(out['t_flight'])!r} must be 0 in a walk; set structure.mode: run for flight")
     return out
 
 
@@ -256,7 +300,8 @@ class Phase(NamedTuple):
 
 
 def phase_table(p: GaitParams, st: GaitStructure) -> list[Phase]:
-    dur = {"hold": p.t_settle, "shift_in": p.t_settle, "shift_out": p.t_settle, "ss": p.t_ss, "ds": p.t_ds}
+    dur = {"hold": p.t_settle, "shift_in": p.t_settle, "shift_out": p.t_settle, "ss": p.t_ss, "ds": p.t_ds,
+           "fl": p.t_flight}
     out, t = [], jnp.zeros((), p.t_ss.dtype)
     for kind, k in st.phases:
         out.append(Phase(kind, k, t, dur[kind], st.intervals(kind)))
@@ -280,11 +325,42 @@ def _per_segment(st: GaitStructure, value) -> np.ndarray:
 def support_of_segments(st: GaitStructure) -> np.ndarray:
     """(n_w - 1,) static support code of each waypoint segment."""
     def code(kind, k):
+        if kind == "fl":
+            return SUPPORT_FLIGHT
         if kind != "ss":
             return SUPPORT_DOUBLE
         return SUPPORT_LEFT if st.swing_side(k) == "right" else SUPPORT_RIGHT  # the stance foot is the other
 
     return _per_segment(st, code)
+
+
+WAYPOINT_WALK, WAYPOINT_FREE, WAYPOINT_PUSH = 0, 1, 2
+
+
+def waypoint_rules(st: GaitStructure) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Static rule of each waypoint's eCMP for :mod:`jaxcam.dcm`, (n_w,) each:
+    (rule, s, k). ``WAYPOINT_WALK``: the eCMP is the desired CoP (every
+    waypoint of a walk; a run's holds and shifts, their ends included).
+    ``WAYPOINT_FREE``: no contact force, the eCMP is the CoM (a run's flight
+    waypoints, take-off and touch-down included). ``WAYPOINT_PUSH``: inside a
+    run's stance k (1-based), at fraction s of it. k is 0 where not a push."""
+    rule, frac, step = [WAYPOINT_WALK], [0.0], [0]
+    for kind, k in st.phases:
+        n = st.intervals(kind)
+        for j in range(1, n + 1):
+            s = j / n
+            if kind == "fl":
+                r = WAYPOINT_FREE
+            elif kind == "ss" and st.running and s < 1.0:
+                r = WAYPOINT_PUSH
+            else:
+                r = WAYPOINT_WALK
+            if j == n and kind == "ss" and st.running and k < st.n_steps:
+                r = WAYPOINT_FREE  # take-off
+            rule.append(r)
+            frac.append(s)
+            step.append(k if r == WAYPOINT_PUSH else 0)
+    return np.array(rule, np.int32), np.array(frac), np.array(step, np.int32)
 
 
 def stance_of_segments(st: GaitStructure) -> np.ndarray:
@@ -319,7 +395,7 @@ def cop_waypoints(p: GaitParams, st: GaitStructure, fs: Footsteps | None = None)
             a, b = mid0, heel(0)
         elif kind == "ss":  # stance on F_{k-1}
             a, b = heel(k - 1), toe(k - 1)
-        elif kind == "ds":  # from F_{k-1} to the foot just placed, F_k
+        elif kind in ("ds", "fl"):  # from F_{k-1} to the foot just placed, F_k (in flight: no CoP, see below)
             a, b = toe(k - 1), heel(k)
         else:  # shift_out: from the last stance foot to the middle
             a, b = toe(n - 1), mid_end

@@ -91,7 +91,7 @@ class PlanOutputs(NamedTuple):
     cam_rate: jax.Array  # (N, 3) its rate, eq. (20)
     cop_error: jax.Array  # (N, 2) multi-body CoP (eq. 6) - desired CoP, zero outside single support
     cop_error_rms: jax.Array  # m, RMS of |cop_error| over single support
-    speed: jax.Array  # m/s, mean step length / (t_ss + t_ds)
+    speed: jax.Array  # m/s, mean step length / (t_ss + t_ds + t_flight)
     margins: Margins  # smooth (soft maxima)
     hard: Margins  # the same limits by the hard maxima (the sweep's checks)
     converged: jax.Array  # bool: Algorithm 1 reached its tolerance (always, for the baseline)
@@ -102,7 +102,7 @@ class PlanOutputs(NamedTuple):
 
 def speed(p: gait.GaitParams) -> jax.Array:
     """The walking speed of a gait, m/s: its mean step length over the step duration."""
-    return jnp.mean(p.step_length) / (p.t_ss + p.t_ds)
+    return jnp.mean(p.step_length) / p.step_period
 
 
 def _ratio(x, limit, where=None):

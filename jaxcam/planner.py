@@ -360,12 +360,13 @@ def contact_plane_z(plan: dcm.DCMPlan) -> jax.Array:
 
 
 def offsets_from_cam_rate(plan: dcm.DCMPlan, cam_rate: jax.Array, mass) -> jax.Array:
-    """Line 19: Delta E_xy of eq. (10), positions taken in the contact frame
-    (z from the contact plane under each waypoint), the CAM rate world-aligned."""
-    z0 = contact_plane_z(plan)
-    X_c = plan.X.at[:, 2].add(-z0)
-    E_z = plan.E[:, 2] - z0
-    return dcm.ecmp_offset(E_z, X_c, plan.P[:, :2], cam_rate[:, :2], plan.b, mass)
+    """Line 19: Delta E_xy of eq. (10), its CAM part (:func:`jaxcam.dcm.cam_offset`;
+    the other part is zero in a walk, E_z = P_z, and solved with the waypoints
+    in a run), the CoM's height taken from the contact plane under each
+    waypoint, the CAM rate world-aligned; zero where no contact force acts
+    (flight, take-off, touch-down: the eCMP is the CoM there)."""
+    h = plan.X[:, 2] - contact_plane_z(plan)
+    return dcm.cam_offset(h, cam_rate[:, :2], plan.b, mass) * plan.contact[:, None]
 
 
 def cop_on_contact_plane(x, f, cam_rate, z0) -> jax.Array:
@@ -557,6 +558,14 @@ IMPLICIT_CYCLES = 5
 """... and the cycles at most."""
 
 
+def require_plannable(st: gait.GaitStructure) -> None:
+    """Refuse, with the field, a structure that Algorithm 1 cannot plan yet: a
+    run (its swings cross the flights, where both feet swing)."""
+    if st.running:
+        raise ValueError("structure.mode: 'run': Algorithm 1 through flight (both legs' swing across a flight) "
+                         "is not built yet; `jaxcam dcm` plans a run's CoM (issue 21)")
+
+
 def plan_cam(model: PlannerModel, p: gait.GaitParams, st: gait.GaitStructure, method: str = "cam",
              settings: PlannerSettings | None = None, max_iter: int = 5, n_sw: int = 5,
              cam_ref: jax.Array | None = None, cam_rate_ref: jax.Array | None = None,
@@ -612,6 +621,7 @@ def plan_cam(model: PlannerModel, p: gait.GaitParams, st: gait.GaitStructure, me
         raise ValueError(f"method = {method!r}: allowed {', '.join(METHODS)}")
     if diff not in ("none", "implicit"):
         raise ValueError(f"plan_cam diff = {diff!r}: allowed 'none', 'implicit'")
+    require_plannable(st)
     s = PlannerSettings() if settings is None else settings
     use_swing = method in ("swing", "cam")
     use_offsets = method in ("ecmp", "cam")
@@ -626,13 +636,14 @@ def plan_cam(model: PlannerModel, p: gait.GaitParams, st: gait.GaitStructure, me
     cold = PlanStart.cold(model, p, st, n_sw, midpoints)
     checks = start is not None and n_iter > 0 and check_start is not False  # a static False compiles none
     given = tuple(cold if start is None else start)
+    sched = dcm.dcm_schedule(p, st)  # the gait's waypoint maps, once (eq. 11)
     # what the map reads beside its iterate (the implicit derivative's theta)
-    theta = (p, s, cam_ref, cam_rate_ref, scale, W0, given)
+    theta = (p, s, cam_ref, cam_rate_ref, scale, W0, given, sched)
 
     def T(x, theta, on):
-        p, s, cam_ref, cam_rate_ref, scale, W0, given = theta
+        p, s, cam_ref, cam_rate_ref, scale, W0, given, sched = theta
         delta, W, warm, check, jumped = x
-        plan = dcm.plan_dcm(p, st, delta)  # line 10 (and 20 for the previous offsets)
+        plan = dcm.plan_of(sched, delta)  # line 10 (and 20 for the previous offsets)
         # lines 11-14. An iteration whose IK fails somewhere is discarded (below), so its
         # scan gives up at the first failure (alive), and an iteration whose result is
         # discarded anyway (on False: a converged member of a batch) solves nothing
@@ -711,7 +722,7 @@ def plan_cam(model: PlannerModel, p: gait.GaitParams, st: gait.GaitStructure, me
         if not checks:
             return h
         return jnp.where(jumped.reshape((1,) * jnp.ndim(h)), h[1:], h[:-1])
-    plan = dcm.plan_dcm(p, st, delta)
+    plan = dcm.plan_of(sched, delta)
     alive = active if active is not None else (True if give_up else None)
     dyn = waypoint_dynamics(model, p, st, plan, W, alive=alive)
     cam_rate_model, status, its = res.aux

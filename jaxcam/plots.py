@@ -10,6 +10,8 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
+from jaxcam.gait import GRAVITY  # noqa: E402
+
 
 def _save(fig, out: Path, stem: str) -> list[Path]:
     """Lay out, write PNG and SVG, close."""
@@ -22,10 +24,11 @@ def _save(fig, out: Path, stem: str) -> list[Path]:
 
 
 def plot_dcm_plan(plan, dense, t_dense, out: Path, sole_half_size=(0.11, 0.067)) -> list[Path]:
-    """Top view (footholds, CoP, eCMP, DCM, CoM) and x(t), y(t); PNG and SVG."""
+    """Top view (footholds, CoP, eCMP, DCM, CoM) and x(t), y(t), z(t), flight
+    phases shaded; PNG and SVG."""
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
-    fig, axes = plt.subplots(1, 3, figsize=(16, 4.8), gridspec_kw={"width_ratios": [1.6, 1, 1]})
+    fig, axes = plt.subplots(1, 4, figsize=(20, 4.8), gridspec_kw={"width_ratios": [1.6, 1, 1, 1]})
     ax = axes[0]
     hx, hy = sole_half_size
     for (x, y, _), yaw in zip(np.asarray(plan.feet), np.asarray(plan.feet_yaw)):
@@ -41,16 +44,21 @@ def plot_dcm_plan(plan, dense, t_dense, out: Path, sole_half_size=(0.11, 0.067))
     ax.set_ylabel("y [m]")
     ax.set_title("top view")
     ax.legend(loc="best", fontsize=8)
-    for k, (ax, lab) in enumerate(zip(axes[1:], ("x", "y"))):
-        ax.plot(plan.t, plan.P[:, k], "k.", ms=3, label="CoP waypoints")
-        ax.plot(t_dense, dense.v[:, k], "g", lw=0.8, label="VRP / eCMP")
+    t_w, flight = np.asarray(plan.t), np.asarray(plan.flight)
+    for k, (ax, lab) in enumerate(zip(axes[1:], ("x", "y", "z"))):
+        for i in np.flatnonzero(flight):
+            ax.axvspan(t_w[i], t_w[i + 1], color="0.9", lw=0, zorder=0)
+        ax.plot(plan.t[~np.r_[flight, False]], plan.P[~np.r_[flight, False], k], "k.", ms=3, label="CoP waypoints")
+        ecmp = np.asarray(dense.v[:, k]) - (float(plan.b) ** 2 * GRAVITY if k == 2 else 0.0)  # e = v - Delta z
+        ax.plot(t_dense, ecmp, "g", lw=0.8, label="eCMP")
         ax.plot(t_dense, dense.xi[:, k], "C1", label="DCM")
         ax.plot(t_dense, dense.x[:, k], "C0", lw=2, label="CoM")
         ax.set_xlabel("t [s]")
         ax.set_ylabel(f"{lab} [m]")
         ax.grid(alpha=0.3)
     axes[1].legend(fontsize=8)
-    fig.suptitle("3D-DCM plan (iteration 0: baseline, no eCMP offsets)")
+    fig.suptitle("3D-DCM plan (iteration 0: baseline, no eCMP offsets)"
+                 + ("; flight phases shaded" if flight.any() else ""))
     return _save(fig, out, "dcm_plan")
 
 

@@ -235,3 +235,181 @@ def test_cli_dcm_writes_plan_and_plot(tmp_path):
     np.testing.assert_allclose(np.diff(z["t"]), 1e-3, atol=1e-12)
     assert (out / "dcm_plan.png").stat().st_size > 0
     assert main(["dcm", "configs/gaits/paper_flat_walk.yaml", "--out", str(out), "--set", "t_ds=-1"]) == 2
+
+
+# --- running: flight segments (issue 21) ---------------------------------------
+
+RUN = G.GaitStructure(n_steps=4, n_ss=20, n_fl=6, n_settle=10, mode="run")
+
+
+def _run_params(**kw):
+    base = dict(step_length=0.3, t_ss=0.25, t_flight=0.08, t_settle=0.8, com_height=0.78, step_width=0.2,
+                heel_toe=0.03, step_height=[0.0, 0.04, 0.0, -0.02], turn=[0.0, 0.1, 0.0, 0.0])
+    base.update(kw)
+    return G.make_params(RUN, **base)
+
+
+def _rk4_segment(x, xd, tau_end, accel, n=100):
+    """(x, x_dot) after tau_end of x_ddot = accel(tau, x), RK4 in n steps."""
+    h = tau_end / n
+    y = np.concatenate([x, xd])
+    f = lambda tau, y: np.concatenate([y[3:], accel(tau, y[:3])])  # noqa: E731
+    for k in range(n):
+        tau = k * h
+        k1 = f(tau, y)
+        k2 = f(tau + h / 2, y + h / 2 * k1)
+        k3 = f(tau + h / 2, y + h / 2 * k2)
+        k4 = f(tau + h, y + h * k3)
+        y = y + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+    return y[:3], y[3:]
+
+
+def test_run_matches_segmentwise_integration_across_take_off_and_touch_down():
+    """Each waypoint segment integrated from its first waypoint's CoM state
+    (RK4, 100 steps): x_ddot = (x - v) / b^2 with the VRP linear in stance
+    (eqs. 3, 4), x_ddot = g in flight. It arrives at the next waypoint's
+    CoM position and velocity, so both are continuous across every take-off
+    and touch-down, and the dense closed form agrees inside, all to 1e-9."""
+    plan = D.plan_dcm_jit(_run_params(), RUN)
+    t, X, Xd, V, b = (np.asarray(a) for a in (plan.t, plan.X, plan.Xd, plan.V, plan.b))
+    flight = np.asarray(plan.flight)
+    g = np.array([0.0, 0.0, -G.GRAVITY])
+    assert flight.sum() == (RUN.n_steps - 1) * RUN.n_fl
+    inside = t[:-1] + 0.37 * np.diff(t)
+    dense = D.evaluate(plan, jnp.asarray(inside))
+    worst = 0.0
+    for i in range(len(t) - 1):
+        T = t[i + 1] - t[i]
+        if flight[i]:
+            accel = lambda tau, x: g  # noqa: E731
+        else:
+            accel = lambda tau, x, i=i, T=T: (x - (V[i] + (V[i + 1] - V[i]) * tau / T)) / b**2  # noqa: E731
+        x1, xd1 = _rk4_segment(X[i], Xd[i], T, accel)
+        worst = max(worst, np.abs(x1 - X[i + 1]).max(), np.abs(xd1 - Xd[i + 1]).max())
+        xm, xdm = _rk4_segment(X[i], Xd[i], 0.37 * T, accel)
+        worst = max(worst, np.abs(np.asarray(dense.x[i]) - xm).max(), np.abs(np.asarray(dense.xd[i]) - xdm).max())
+    assert worst <= 1e-9, worst
+    # the DCM of (3) and the CoM acceleration of (12) at the waypoints
+    at = D.evaluate(plan, plan.t)
+    np.testing.assert_allclose(at.xi, plan.Xi, atol=1e-12)
+    np.testing.assert_allclose(at.xdd, plan.Xdd, atol=1e-9)
+    ballistic = np.asarray(plan.Xdd)[np.r_[flight, False] | np.r_[False, flight]]
+    np.testing.assert_allclose(ballistic, np.broadcast_to(g, ballistic.shape), atol=1e-9)  # take-off, touch-down too
+
+
+def test_run_has_no_contact_force_in_flight_and_its_stances_push():
+    """Eq. (5) at the waypoints: the eCMP is the CoM from take-off to
+    touch-down (f = 0, the force continuous at both), every stance pushes
+    (f_z > 0), each stance's CoM passes mid-stance at com_height above its
+    foot, and with zero CAM the wrench's CoP (6) is the desired CoP."""
+    p = _run_params()
+    sc = D.dcm_schedule(p, RUN)
+    plan = D.plan_of(sc)
+    rule, _, _ = G.waypoint_rules(RUN)
+    free, push = rule == G.WAYPOINT_FREE, rule == G.WAYPOINT_PUSH
+    m = 90.0
+    f = np.asarray(D.contact_force(plan.X, plan.E, plan.b, m))
+    np.testing.assert_allclose(f[free], 0.0, atol=1e-9)
+    assert f[~free, 2].min() > 0.0
+    mid = D._mid_stance(RUN)
+    z_mid = 0.5 * (np.asarray(plan.X)[mid[:, 0], 2] + np.asarray(plan.X)[mid[:, 1], 2])
+    np.testing.assert_allclose(z_mid - np.asarray(plan.P)[mid[:, 0], 2], 0.78, atol=1e-12)
+    z0 = plan.P[:, 2]
+    cop = jax.vmap(D.cop_from_wrench)(plan.X.at[:, 2].add(-z0), jnp.asarray(f), jnp.zeros_like(plan.X))
+    np.testing.assert_allclose(np.asarray(cop)[push], np.asarray(plan.P)[push, :2], atol=1e-12)
+    assert np.all(np.asarray(sc.push) > 0.5)  # each stance pushes well above the standing weight
+    # offsets act only where a contact force does
+    d = jnp.ones((RUN.n_waypoints, 2)) * 0.01
+    a, b0 = D.plan_of(sc, d), plan
+    np.testing.assert_allclose(np.asarray(a.E - a.X)[free], 0.0, atol=1e-12)
+    assert np.abs(np.asarray(a.X - b0.X)).max() > 1e-3
+
+
+def test_walk_as_one_linear_system_equals_the_two_sweeps():
+    """:func:`waypoint_system` with no flight and a given VRP (alpha = 0) is
+    eq. (11) of the triangular sweeps, coordinate by coordinate."""
+    plan = D.plan_dcm(_params(), ST)
+    n = plan.t.shape[0]
+    A, B, r = D.waypoint_system(plan.t, plan.b, np.zeros(n - 1, bool), jnp.zeros(n), -G.GRAVITY)
+    for c in range(3):
+        y = np.linalg.solve(np.asarray(A), np.asarray(B @ plan.V[:, c] + r))
+        np.testing.assert_allclose(y[:n], plan.Xi[:, c], atol=1e-12)
+        np.testing.assert_allclose(y[n:], plan.X[:, c], atol=1e-12)
+
+
+def test_run_derivatives_wrt_flight_time_match_finite_differences():
+    base = _run_params()
+
+    @jax.jit
+    def scalar(t_flight, L):
+        p = dataclasses.replace(base, t_flight=t_flight, step_length=jnp.full(RUN.n_steps, 1.0) * L)
+        plan = D.plan_dcm(p, RUN)
+        dense = D.evaluate(plan, jnp.linspace(0.0, 3.0, 61))
+        return jnp.sum(plan.X**2) + jnp.sum(dense.xd**2) + jnp.sum(plan.E[:, :2] ** 2)
+
+    check_grads(scalar, (jnp.asarray(0.08), jnp.asarray(0.3)), order=1, modes=["fwd", "rev"], atol=1e-5, rtol=1e-5)
+
+
+def test_run_vmap_equals_loop_and_no_recompile():
+    traces = []
+
+    def f(p):
+        traces.append(1)
+        return D.plan_dcm(p, RUN)
+
+    ps = [_run_params(step_length=L, t_flight=T) for L, T in [(0.2, 0.05), (0.3, 0.08), (0.4, 0.12)]]
+    batch = jax.tree.map(lambda *a: jnp.stack(a), *ps)
+    fb = jax.jit(jax.vmap(f))
+    out = fb(batch)
+    for i, p in enumerate(ps):
+        for a, b in zip(jax.tree.leaves(out), jax.tree.leaves(D.plan_dcm(p, RUN))):
+            np.testing.assert_allclose(a[i], b, rtol=0, atol=1e-12)
+    n = len(traces)
+    fb(jax.tree.map(lambda a: a * 1.01, batch))
+    assert len(traces) == n
+
+
+@pytest.mark.parametrize(
+    "mode, kw, msg",
+    [
+        ("run", dict(t_flight=0.0), "t_flight: 0.0 must be > 0 in a run"),
+        ("run", dict(t_flight=-0.1), "t_flight: -0.1 is outside the allowed range [0.0, 2.0]"),
+        ("run", dict(t_flight=0.1, t_ds=0.2), "t_ds: 0.2: a run has no double support"),
+        ("walk", dict(t_flight=0.1), "t_flight: 0.1 must be 0 in a walk"),
+    ],
+)
+def test_bad_running_parameters_are_refused(mode, kw, msg):
+    with pytest.raises(ValueError) as e:
+        G.make_params(G.GaitStructure(mode=mode), **kw)
+    assert msg in str(e.value)
+
+
+def test_bad_running_structures_are_refused():
+    with pytest.raises(ValueError, match="n_steps: 1 is too few for mode 'run'"):
+        G.GaitStructure(n_steps=1, mode="run")
+    with pytest.raises(ValueError, match="mode: 'hop' must be one of walk, run"):
+        G.GaitStructure(mode="hop")
+    with pytest.raises(ValueError, match="n_fl: 0 must be an integer >= 1"):
+        G.GaitStructure(mode="run", n_fl=0)
+
+
+def test_run_yaml_loads_and_plans():
+    st, p, _ = G.load_gait("configs/gaits/paper_run.yaml")
+    assert st.running
+    plan = D.plan_dcm_jit(p, st)
+    assert np.all(np.isfinite(np.asarray(plan.X)))
+    sup = G.support_of_segments(st)
+    assert (sup == G.SUPPORT_FLIGHT).sum() == (st.n_steps - 1) * st.n_fl
+
+
+def test_cli_dcm_plans_a_run_and_plan_refuses_it(tmp_path, capsys):
+    from jaxcam.cli import main
+
+    out = tmp_path / "run"
+    assert main(["dcm", "configs/gaits/paper_run.yaml", "--out", str(out), "--set", "n_steps=3",
+                 "--set", "step_length=0.3"]) == 0
+    z = np.load(out / "dcm_plan.npz")
+    assert (z["support"] == G.SUPPORT_FLIGHT).any()
+    assert "0.909 m/s" in capsys.readouterr().out  # 0.3 m every t_ss + t_flight = 0.33 s
+    assert main(["plan", "configs/gaits/paper_run.yaml"]) == 2
+    assert "structure.mode: 'run'" in capsys.readouterr().err
