@@ -175,7 +175,7 @@ def bench_planner(robot, st: gait.GaitStructure, p: gait.GaitParams, batch: int 
     dyn0 = jax.jit(stage_dynamics)(pb, W0, *samples)
     # each sample's task targets, and the IK warm start the scan gave it
     tps = jax.jit(jax.vmap(lambda q, w, X, Xd, Xdd, t: jax.vmap(
-        lambda *c: planner.task_point(model, q, st, w, *c))(X, Xd, Xdd, t)))(pb, W0, *samples)
+        lambda *c: planner.task_point(model, planner.swing_schedule(q, st), st, w, *c))(X, Xd, Xdd, t)))(pb, W0, *samples)
     shift = lambda a, first: jnp.concatenate([jnp.broadcast_to(first, a[:, :1].shape), a[:, :-1]], axis=1)  # noqa: E731
     zero = jnp.zeros(model.tree.nv)
     t = samples[3]

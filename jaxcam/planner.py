@@ -115,11 +115,38 @@ def swing_steps(st: gait.GaitStructure) -> dict[str, list[int]]:
     return out
 
 
-def swing_phases(p: gait.GaitParams, st: gait.GaitStructure) -> tuple[jax.Array, np.ndarray]:
-    """Each step's swing phase: its lift-off time (n_steps,) and whether the right
-    foot swings (n_steps,) bool, static."""
-    starts = jnp.stack([ph.start for ph in gait.phase_table(p, st) if ph.kind == "ss"])
-    return starts, np.array([st.swing_side(k) == "right" for k in range(1, st.n_steps + 1)])
+class SwingSchedule(NamedTuple):
+    """When and from where to where each step's foot swings: built once per
+    gait (:func:`swing_schedule`) and read at every sample (:func:`task_point`)."""
+
+    lift_off: jax.Array  # (n_steps,) s, the swing's start
+    duration: jax.Array  # (n_steps,) s, T_sw of eqs. (13), (14)
+    feet: jax.Array  # (n_steps + 2, 3) footholds F_-1 .. F_n
+    feet_yaw: jax.Array  # (n_steps + 2,)
+
+
+def swing_schedule(p: gait.GaitParams, st: gait.GaitStructure) -> SwingSchedule:
+    """Step k's foot leaves F_{k-2} and lands on F_k. In a walk it swings
+    through single support k (t_ss). In a run it lifts off at the take-off
+    before stance k (k > 1) and lands at the touch-down after it (k < n), so
+    that it also swings through the flights on either side: t_ss plus a
+    t_flight for each."""
+    fs = gait.footsteps(p, st)
+    table = gait.phase_table(p, st)
+    ss = [ph for ph in table if ph.kind == "ss"]
+    if not st.running:
+        return SwingSchedule(jnp.stack([ph.start for ph in ss]), jnp.stack([p.t_ss] * st.n_steps), fs.pos, fs.yaw)
+    n = st.n_steps
+    before = jnp.asarray([0.0] + [1.0] * (n - 1)) * p.t_flight
+    after = jnp.asarray([1.0] * (n - 1) + [0.0]) * p.t_flight
+    return SwingSchedule(jnp.stack([ph.start for ph in ss]) - before, p.t_ss + before + after, fs.pos, fs.yaw)
+
+
+def swing_phases(p: gait.GaitParams, st: gait.GaitStructure) -> tuple[jax.Array, jax.Array, np.ndarray]:
+    """Each step's swing: its lift-off time (n_steps,), its duration (n_steps,)
+    and whether the right foot swings (n_steps,) bool, static."""
+    sc = swing_schedule(p, st)
+    return sc.lift_off, sc.duration, np.array([st.swing_side(k) == "right" for k in range(1, st.n_steps + 1)])
 
 
 @functools.partial(jax.jit, static_argnames=("st", "n_sw"))
@@ -127,9 +154,10 @@ def default_swing_waypoints(p: gait.GaitParams, st: gait.GaitStructure, n_sw: in
     """(n_steps, 3 n_sw, 6) Section III swing waypoints: step k moves F_{k-2} to F_k.
     Jitted: a planner calls it in several places (the cold start, the QP's
     default swing, continuation's shift), and JAX traces it once for all."""
-    fs = gait.footsteps(p, st)
+    sc = swing_schedule(p, st)
     return jnp.stack([
-        swing.initial_waypoints(fs.pos[k - 1], fs.pos[k + 1], fs.yaw[k - 1], fs.yaw[k + 1], p.swing_height, p.t_ss, n_sw)
+        swing.initial_waypoints(sc.feet[k - 1], sc.feet[k + 1], sc.feet_yaw[k - 1], sc.feet_yaw[k + 1], p.swing_height,
+                                sc.duration[k - 1], n_sw)
         for k in range(1, st.n_steps + 1)
     ])
 
@@ -142,26 +170,26 @@ class TaskPoint(NamedTuple):
     xdd: jax.Array  # (k,) task acceleration
 
 
-def task_point(model: PlannerModel, p: gait.GaitParams, st: gait.GaitStructure, W: jax.Array,
+def task_point(model: PlannerModel, sc: SwingSchedule, st: gait.GaitStructure, W: jax.Array,
                com: jax.Array, com_d: jax.Array, com_dd: jax.Array, t: jax.Array) -> TaskPoint:
-    """The task-space trajectory x_task(t) of Section III at one time t."""
-    fs = gait.footsteps(p, st)
-    starts = {ph.step: ph.start for ph in gait.phase_table(p, st) if ph.kind == "ss"}
+    """The task-space trajectory x_task(t) of Section III at one time t, from
+    the gait's :class:`SwingSchedule`."""
     n_sw = W.shape[1] // 3
-    knots = swing.knot_times(p.t_ss, n_sw)
+    first_left = st.first_swing == "right"  # F_0, the first stance foot, is the left one
     feet = []
     for side, first in (("left", True), ("right", False)):
         # 6 spline coordinates (x, y, z, roll, pitch, yaw), their rates and accelerations
-        k0 = 0 if bool(fs.is_left[0]) == first else 1  # initial foothold F_-1 or F_0
-        zero3 = jnp.zeros(3, fs.pos.dtype)
-        pose = jnp.concatenate([fs.pos[k0], zero3.at[2].set(fs.yaw[k0])])
-        rate = jnp.zeros(6, fs.pos.dtype)
-        accel = jnp.zeros(6, fs.pos.dtype)
+        k0 = 0 if (not first_left) == first else 1  # initial foothold F_-1 or F_0
+        zero3 = jnp.zeros(3, sc.feet.dtype)
+        pose = jnp.concatenate([sc.feet[k0], zero3.at[2].set(sc.feet_yaw[k0])])
+        rate = jnp.zeros(6, sc.feet.dtype)
+        accel = jnp.zeros(6, sc.feet.dtype)
         for k in swing_steps(st)[side]:
-            tau = t - starts[k]
-            P, V, A = swing.quintic_rows(tau, knots)
+            T_sw = sc.duration[k - 1]
+            tau = t - sc.lift_off[k - 1]
+            P, V, A = swing.quintic_rows(tau, swing.knot_times(T_sw, n_sw))
             w = W[k - 1]
-            inside = (tau > 0.0) & (tau < p.t_ss)
+            inside = (tau > 0.0) & (tau < T_sw)
             after = tau >= 0.0
             pose = jnp.where(after, P @ w, pose)
             rate = jnp.where(inside, V @ w, jnp.where(after, 0.0, rate))
@@ -286,9 +314,11 @@ def dynamics_along(model: PlannerModel, p: gait.GaitParams, st: gait.GaitStructu
     to the cap for the whole batch."""
     cap = ik.IKSettings().max_iter
 
+    sc = swing_schedule(p, st)
+
     def step(carry, i):
         q_prev, qd_prev, qdd_prev, t_prev, jerk, ok = carry
-        tp = task_point(model, p, st, W, X[i], Xd[i], Xdd[i], t[i])
+        tp = task_point(model, sc, st, W, X[i], Xd[i], Xdd[i], t[i])
         q0 = predict_configuration(model, q_prev, qd_prev, qdd_prev, t[i] - t_prev, jerk)
         s = None if alive is None else ik.IKSettings(max_iter=jnp.where(ok, cap, 0))
         wd = compute_ik_with_cmm(model, tp, q0, s)
@@ -451,7 +481,7 @@ def _swing_update(model, p, st, plan, dyn, mid, W, W_def, s: PlannerSettings, ca
     ``limit_scale`` (n_steps, 2, n_leg): factors on each phase's joint velocity
     and acceleration bounds (:func:`jaxcam.validate.plan_within_limits`)."""
     idx = swing_phase_indices(st)
-    starts, sides = swing_phases(p, st)
+    starts, durations, sides = swing_phases(p, st)
     fs = gait.footsteps(p, st)
     floor = jnp.minimum(fs.pos[:-2, 2], fs.pos[2:, 2])  # lower of the two footholds of each step
     take = lambda a: a[idx]  # noqa: E731
@@ -473,13 +503,13 @@ def _swing_update(model, p, st, plan, dyn, mid, W, W_def, s: PlannerSettings, ca
     if limit_scale is None:
         limit_scale = jnp.ones((st.n_steps, 2, n_leg), plan.t.dtype)
 
-    def one(data_k, mid_k, W_k, Wd_k, floor_k, right, init, scale_k):
+    def one(data_k, mid_k, W_k, Wd_k, T_sw, floor_k, right, init, scale_k):
         # (23) on the swing leg's joints (S_q): with CoM, base and stance foot
         # held as tasks, the stance leg's rates do not depend on the swing
         legs = jnp.where(right, jnp.arange(n_leg, 2 * n_leg), jnp.arange(n_leg))
         dofs = jnp.asarray(model.leg_dofs)[legs]
         r = swing_qp.solve_swing_qp(
-            data_k, mid_k, W_k, Wd_k, p.t_ss, floor_k, right, dofs, qd_max[legs] * scale_k[0],
+            data_k, mid_k, W_k, Wd_k, T_sw, floor_k, right, dofs, qd_max[legs] * scale_k[0],
             qdd_max[legs] * scale_k[1], s.weights, s.bounds, s.qp, init,
         )
         # an unsolved QP leaves the swing as it was; its status is reported
@@ -487,7 +517,7 @@ def _swing_update(model, p, st, plan, dyn, mid, W, W_def, s: PlannerSettings, ca
         keep = lambda new, old: jnp.where(ok, new, old)  # noqa: E731
         return r._replace(W=keep(r.W, W_k), cam=keep(r.cam, data_k.cam), cam_rate=keep(r.cam_rate, data_k.cam_rate))
 
-    res = jax.vmap(one)(data, mids, W, W_def, floor, jnp.asarray(sides), warm, limit_scale)
+    res = jax.vmap(one)(data, mids, W, W_def, durations, floor, jnp.asarray(sides), warm, limit_scale)
     cam_rate = dyn.cam_rate.at[idx.reshape(-1)].set(res.cam_rate.reshape(-1, 3))
     return res, cam_rate
 

@@ -217,8 +217,8 @@ def limit_overshoot(model: PlannerModel, p: gait.GaitParams, st: gait.GaitStruct
     (row 0) and |q_ddot| (row 1) of each joint of the swing leg, over its limit
     (the robot's, times ``qd_scale`` / ``qdd_scale``): above 1 where the motion
     breaks a limit that the swing QP of that phase held at its samples only."""
-    starts, right = planner.swing_phases(p, st)
-    inside = (m.t[None] >= starts[:, None]) & (m.t[None] <= starts[:, None] + p.t_ss)  # (n_steps, N)
+    starts, durations, right = planner.swing_phases(p, st)
+    inside = (m.t[None] >= starts[:, None]) & (m.t[None] <= starts[:, None] + durations[:, None])  # (n_steps, N)
     n_leg = model.leg_dofs.shape[0] // 2
     side = right.astype(int)
     dofs = model.leg_dofs_full.reshape(2, n_leg)[side]  # (n_steps, n_leg) static

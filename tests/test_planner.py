@@ -75,7 +75,7 @@ def test_cam_rate_is_the_time_derivative_of_the_cam(plans):
     @jax.jit
     def cam_at(t, q0):
         c = dcm.evaluate(cam.plan, t[None])
-        tp = planner.task_point(model, p, ST, W, c.x[0], c.xd[0], c.xdd[0], t)
+        tp = planner.task_point(model, planner.swing_schedule(p, ST), ST, W, c.x[0], c.xd[0], c.xdd[0], t)
         return planner.compute_ik_with_cmm(model, tp, q0).cam
 
     for i in (14, 17, 21, 30):  # single support (both feet), double support
@@ -94,7 +94,7 @@ def test_predicted_warm_start_changes_where_the_ik_starts_not_where_it_ends(plan
     @jax.jit
     def from_last_configuration(W):
         def step(q_prev, i):
-            tp = planner.task_point(model, p, ST, W, pl.X[i], pl.Xd[i], pl.Xdd[i], pl.t[i])
+            tp = planner.task_point(model, planner.swing_schedule(p, ST), ST, W, pl.X[i], pl.Xd[i], pl.Xdd[i], pl.t[i])
             wd = planner.compute_ik_with_cmm(model, tp, q_prev)
             return wd.q, (wd.q, wd.qd, wd.ik_iterations)
         return jax.lax.scan(step, model.q_nominal, jnp.arange(pl.t.shape[0]))[1]
@@ -450,3 +450,33 @@ def test_reverse_mode_of_the_converged_cam_plan_is_its_forward_mode(talos):
     fd_e, fd_W = _central_differences(out, theta, 1e-5)
     fd = jnp.einsum("ij,kij->k", ce, fd_e) + jnp.einsum("abc,kabc->k", cW, fd_W)
     np.testing.assert_allclose(g, fd, rtol=1e-6)
+
+
+@pytest.mark.parametrize("mode", ["walk", "run"])
+def test_each_foot_swings_exactly_where_it_bears_no_weight(mode):
+    """The swing windows against the support table, segment by segment: no
+    foot swings in double support, the foot that does not stand swings in
+    single support (the stance foot never does), and both swing in flight.
+    A walk's windows are its single supports (t_ss); a run's cross the
+    flights on either side of their stance."""
+    st = gait.GaitStructure(n_steps=4, n_ss=8, n_ds=2, n_fl=3, n_settle=2, mode=mode)
+    kw = dict(t_flight=0.08, t_ss=0.25) if mode == "run" else dict(t_ss=0.6, t_ds=0.2)
+    p = gait.make_params(st, step_length=0.3, **kw)
+    lift, dur, right = (np.asarray(a) for a in planner.swing_phases(p, st))
+    t = np.asarray(gait.waypoint_times(p, st))
+    mid = 0.5 * (t[1:] + t[:-1])
+    swinging = (mid[None] > lift[:, None]) & (mid[None] < (lift + dur)[:, None])  # (n_steps, n_w - 1)
+    right_sw = (swinging & right[:, None]).any(0)
+    left_sw = (swinging & ~right[:, None]).any(0)
+    assert swinging.sum(0).max() <= 2
+    sup = gait.support_of_segments(st)
+    expect = {gait.SUPPORT_DOUBLE: (False, False), gait.SUPPORT_LEFT: (False, True),
+              gait.SUPPORT_RIGHT: (True, False), gait.SUPPORT_FLIGHT: (True, True)}
+    for code, (l_sw, r_sw) in expect.items():
+        on = sup == code
+        assert np.all(left_sw[on] == l_sw) and np.all(right_sw[on] == r_sw), code
+    assert (sup == gait.SUPPORT_FLIGHT).any() == (mode == "run")
+    if mode == "walk":
+        np.testing.assert_array_equal(dur, 0.6)
+    else:
+        np.testing.assert_allclose(dur, [0.33, 0.41, 0.41, 0.33], atol=1e-15)
