@@ -162,27 +162,6 @@ def test_gradients_match_finite_differences():
     check_grads(scalar, (jnp.asarray(0.7), jnp.asarray(0.2)), order=1, modes=["fwd", "rev"], atol=1e-5, rtol=1e-5)
 
 
-def test_vmap_equals_loop_and_no_recompile():
-    traces = []
-
-    def f(p):
-        traces.append(1)
-        return D.plan_dcm(p, ST)
-
-    ps = [_params(step_length=L, t_ss=T) for L, T in [(0.1, 0.6), (0.2, 0.7), (0.3, 0.9)]]
-    batch = jax.tree.map(lambda *a: jnp.stack(a), *ps)
-    fb = jax.jit(jax.vmap(f))
-    out = fb(batch)
-    for i, p in enumerate(ps):
-        single = D.plan_dcm(p, ST)
-        for a, b in zip(jax.tree.leaves(out), jax.tree.leaves(single)):
-            np.testing.assert_allclose(a[i], b, rtol=0, atol=1e-13)
-    n = len(traces)
-    batch2 = jax.tree.map(lambda a: a * 1.01, batch)
-    fb(batch2)
-    assert len(traces) == n
-
-
 @pytest.mark.parametrize(
     "kw, msg",
     [
@@ -350,20 +329,24 @@ def test_run_derivatives_wrt_flight_time_match_finite_differences():
     check_grads(scalar, (jnp.asarray(0.08), jnp.asarray(0.3)), order=1, modes=["fwd", "rev"], atol=1e-5, rtol=1e-5)
 
 
-def test_run_vmap_equals_loop_and_no_recompile():
+@pytest.mark.parametrize("mode", ["walk", "run"])
+def test_vmap_equals_loop_and_no_recompile(mode):
+    # a run's dense solves batched and one by one may round apart; a walk's sweeps do not
+    st, make, key, tol = (ST, _params, "t_ss", 1e-13) if mode == "walk" else (RUN, _run_params, "t_flight", 1e-12)
     traces = []
 
     def f(p):
         traces.append(1)
-        return D.plan_dcm(p, RUN)
+        return D.plan_dcm(p, st)
 
-    ps = [_run_params(step_length=L, t_flight=T) for L, T in [(0.2, 0.05), (0.3, 0.08), (0.4, 0.12)]]
+    values = [(0.1, 0.6), (0.2, 0.7), (0.3, 0.9)] if mode == "walk" else [(0.2, 0.05), (0.3, 0.08), (0.4, 0.12)]
+    ps = [make(step_length=L, **{key: T}) for L, T in values]
     batch = jax.tree.map(lambda *a: jnp.stack(a), *ps)
     fb = jax.jit(jax.vmap(f))
     out = fb(batch)
     for i, p in enumerate(ps):
-        for a, b in zip(jax.tree.leaves(out), jax.tree.leaves(D.plan_dcm(p, RUN))):
-            np.testing.assert_allclose(a[i], b, rtol=0, atol=1e-12)
+        for a, b in zip(jax.tree.leaves(out), jax.tree.leaves(D.plan_dcm(p, st))):
+            np.testing.assert_allclose(a[i], b, rtol=0, atol=tol)
     n = len(traces)
     fb(jax.tree.map(lambda a: a * 1.01, batch))
     assert len(traces) == n
