@@ -349,14 +349,12 @@ def waypoint_rules(st: GaitStructure) -> tuple[np.ndarray, np.ndarray, np.ndarra
         n = st.intervals(kind)
         for j in range(1, n + 1):
             s = j / n
-            if kind == "fl":
-                r = WAYPOINT_FREE
-            elif kind == "ss" and st.running and s < 1.0:
+            if kind == "fl" or (kind == "ss" and st.running and j == n and k < st.n_steps):
+                r = WAYPOINT_FREE  # flight, and the take-off that ends a stance before one
+            elif kind == "ss" and st.running and j < n:
                 r = WAYPOINT_PUSH
             else:
                 r = WAYPOINT_WALK
-            if j == n and kind == "ss" and st.running and k < st.n_steps:
-                r = WAYPOINT_FREE  # take-off
             rule.append(r)
             frac.append(s)
             step.append(k if r == WAYPOINT_PUSH else 0)

@@ -45,10 +45,11 @@ def plot_dcm_plan(plan, dense, t_dense, out: Path, sole_half_size=(0.11, 0.067))
     ax.set_title("top view")
     ax.legend(loc="best", fontsize=8)
     t_w, flight = np.asarray(plan.t), np.asarray(plan.flight)
+    has_cop = ~np.r_[flight, False]  # no CoP from take-off to the touch-down
     for k, (ax, lab) in enumerate(zip(axes[1:], ("x", "y", "z"))):
         for i in np.flatnonzero(flight):
             ax.axvspan(t_w[i], t_w[i + 1], color="0.9", lw=0, zorder=0)
-        ax.plot(plan.t[~np.r_[flight, False]], plan.P[~np.r_[flight, False], k], "k.", ms=3, label="CoP waypoints")
+        ax.plot(t_w[has_cop], np.asarray(plan.P)[has_cop, k], "k.", ms=3, label="CoP waypoints")
         ecmp = np.asarray(dense.v[:, k]) - (float(plan.b) ** 2 * GRAVITY if k == 2 else 0.0)  # e = v - Delta z
         ax.plot(t_dense, ecmp, "g", lw=0.8, label="eCMP")
         ax.plot(t_dense, dense.xi[:, k], "C1", label="DCM")
