@@ -94,7 +94,7 @@ def _planner_inputs(args):
     """(robot, structure, params) from --robot, the gait YAML and --set; None after
     printing the error (the field, the value, the allowed range) for bad input."""
     from jaxcam.gait import load_gait
-    from jaxcam.planner import METHODS, require_plannable
+    from jaxcam.planner import METHODS
     from jaxcam.robot import RobotConfigError, load_robot
 
     if args.method not in METHODS:
@@ -102,7 +102,6 @@ def _planner_inputs(args):
         return None
     try:
         st, params, _ = load_gait(args.gait, parse_sets(args.set))
-        require_plannable(st)
         robot = load_robot(args.robot)
     except (ValueError, RobotConfigError) as e:
         print(f"error: {e}", file=sys.stderr)
@@ -367,7 +366,7 @@ def _planner_arguments(parser, example_gait: str, max_iter: int, max_iter_help: 
     parser.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="override a gait field")
     parser.add_argument("--waypoints-only", action="store_true",
                         help="swing-QP limits (and computeIKwithCMM) at the eCMP waypoints only, as the paper; "
-                             "default: also at the single-support midpoints")
+                             "default: also at the midpoints of the swing windows")
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -182,9 +182,10 @@ def contact_wrenches(support, com, force, cam_rate, cop, sole_centre, sole_yaw, 
     alpha = right_share(cop[:2], sole_centre[:, :2], sole_yaw, half)
     alpha = jnp.where(support == gait.SUPPORT_LEFT, 0.0, jnp.where(support == gait.SUPPORT_RIGHT, 1.0, alpha))
     share = jnp.stack([1.0 - alpha, alpha])
-    share = jnp.where(support == gait.SUPPORT_FLIGHT, 0.0, share)
+    free = (support == gait.SUPPORT_FLIGHT) | (jnp.linalg.norm(force) <= gait.NO_FORCE)  # no sole carries no force
+    share = jnp.where(free, 0.0, share)
     d = cop - (share[0] * sole_centre[0] + share[1] * sole_centre[1])
-    d = jnp.where(support == gait.SUPPORT_FLIGHT, 0.0, d)
+    d = jnp.where(free, 0.0, d)
     foot_cop = sole_centre + d[None]  # sum_i share_i foot_cop_i = cop (on flat ground, z = the soles')
     return ContactWrenches(share[:, None] * force[None], share[:, None] * tau_p[None], foot_cop, share)
 

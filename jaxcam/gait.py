@@ -56,6 +56,11 @@ import yaml
 SUPPORT_DOUBLE, SUPPORT_LEFT, SUPPORT_RIGHT, SUPPORT_FLIGHT = 0, 1, 2, 3
 MODES = ("walk", "run")
 GRAVITY = 9.81  # m/s^2, MuJoCo's default |gravity|
+NO_FORCE = 1e-6
+"""N: a planned contact force smaller than this is none (a run's flight, and
+its take-off and touch-down, where the closed form's force is zero to
+round-off, ~1e-10 N): no sole carries it and it has no CoP. A larger force
+with f_z <= 0 is a sole that would pull."""
 
 
 @dataclasses.dataclass(frozen=True)

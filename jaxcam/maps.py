@@ -30,8 +30,10 @@ from jaxcam.sweep import REASONS, read_table  # noqa: E402
 
 REASON_COLOURS = {
     "feasible": "#1a9850",
+    "flight_out_of_reach": "#878787",
     "ik_unreachable": "#4d4d4d",
     "numerical_error": "#000000",
+    "sole_below_floor": "#8c510a",
     "joint_velocity_limit": "#d73027",
     "joint_acceleration_limit": "#fc8d59",
     "joint_torque_limit": "#a50026",
@@ -76,6 +78,7 @@ def plot_sweep(folder: str | Path) -> list[Path]:
     summary = json.loads((folder / "summary.json").read_text())
     methods = list(summary["config"]["methods"])
     best = summary["max_feasible_speed"]
+    running = any(r.get("t_flight", 0.0) > 0.0 for r in rows)  # a run's map (its flight time in the table)
     L_all = np.array([r["step_length"] for r in rows])
     T_all = np.array([r["step_duration"] for r in rows])
     dx, dy = _spacing(L_all), _spacing(T_all)
@@ -112,7 +115,7 @@ def plot_sweep(folder: str | Path) -> list[Path]:
             ax.plot(fx, fy, color="k", lw=1.5, zorder=3)
         title = f"{m}: max {best[m]:.3f} m/s" if best.get(m) else f"{m}: no feasible gait"
         ax.set_title(title)
-    axes[0].set_ylabel("step duration t_ss + t_ds [s]")
+    axes[0].set_ylabel("step period t_ss + t_ds + t_flight [s]" if running else "step duration t_ss + t_ds [s]")
     ax = axes[-1]
     for m in methods:
         fx, fy = _frontier([r for r in rows if r["method"] == m])
@@ -121,7 +124,7 @@ def plot_sweep(folder: str | Path) -> list[Path]:
             ax.plot(fx, fy, color=col, ls=ls, lw=2, label=f"{m} frontier", zorder=3)
         g = (summary.get("max_feasible_gait") or {}).get(m)
         if g:
-            T = g["t_ss"] + g["t_ds"]
+            T = g["t_ss"] + g["t_ds"] + g.get("t_flight", 0.0)
             ax.plot(g["step_length"], T, "o", color=col, zorder=4)
     ax.set_title("frontiers (grey: iso-speed lines, m/s)")
     present = [k for k in REASONS if any(r["reason"] == k for r in rows)]
@@ -143,6 +146,7 @@ def plot_sweep(folder: str | Path) -> list[Path]:
     gain = summary.get("cam_speed_gain")
     ax.set_title("max feasible speed" + (f" (CAM-aware {100 * gain:+.0f} %)" if gain is not None else ""))
     ax.set_ylabel("m/s")
-    ax.text(0.02, 0.98, "paper (TORO): 0.37 -> 0.51 m/s, +38 %", transform=ax.transAxes, fontsize=7, va="top")
+    if not running:  # the paper's walking record
+        ax.text(0.02, 0.98, "paper (TORO): 0.37 -> 0.51 m/s, +38 %", transform=ax.transAxes, fontsize=7, va="top")
     paths += _save(fig, folder, "max_speed")
     return paths

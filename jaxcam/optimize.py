@@ -236,7 +236,7 @@ def hard_check(robot, design: Design, x, theta: DesignTheta, batched: bool = Fal
         cp, m = plan_gaits(design.model, p, design.st, design.method, s, design.max_iter, design.per_interval,
                            midpoints=design.midpoints)
         met = validate.metrics(design.model, p, design.st, m, half)
-        return verdict(design.method, s, cp, m, met, theta.cop_margin)
+        return verdict(design.method, design.st, s, cp, m, met, theta.cop_margin)
 
     fn = jax.vmap(check, in_axes=(0, DesignTheta(0, None, None, None))) if batched else check
     args = (jnp.asarray(x, float), theta)

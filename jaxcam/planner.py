@@ -8,6 +8,11 @@ derivative); the CAM and its rate (eqs. 19, 20); the eCMP offsets of eq. (10);
 and the loop of lines 8-21 (:func:`plan_cam`) with its switches, the swing QP
 of eq. (21) living in :mod:`jaxcam.swing_qp`.
 
+A run plans the same way: each swing QP's window crosses the flights on
+either side of its stance (:func:`swing_windows`), where both legs swing and
+both QPs act on the same CAM; the offsets act only in contact (in flight the
+eCMP is the CoM, :func:`offsets_from_cam_rate`).
+
 Task-space vector order (rows of J, as :func:`jaxcam.solvers.ik.whole_body_residual`):
 CoM (3), base angular (3), left sole linear (3) and angular (3), right sole
 (6), free joints (n_f). Angular rows are world-frame angular velocities.
@@ -147,6 +152,13 @@ def swing_phases(p: gait.GaitParams, st: gait.GaitStructure) -> tuple[jax.Array,
     and whether the right foot swings (n_steps,) bool, static."""
     sc = swing_schedule(p, st)
     return sc.lift_off, sc.duration, np.array([st.swing_side(k) == "right" for k in range(1, st.n_steps + 1)])
+
+
+def swing_floor(p: gait.GaitParams, st: gait.GaitStructure) -> jax.Array:
+    """(n_steps,) the floor under each step's swing: the lower of the two
+    footholds it leaves and lands on (the swing QP keeps the sole above it)."""
+    z = gait.footsteps(p, st).pos[:, 2]
+    return jnp.minimum(z[:-2], z[2:])
 
 
 @functools.partial(jax.jit, static_argnames=("st", "n_sw"))
@@ -340,11 +352,10 @@ def waypoint_dynamics(model: PlannerModel, p: gait.GaitParams, st: gait.GaitStru
 
 
 def midpoint_order(st: gait.GaitStructure) -> tuple[np.ndarray, np.ndarray]:
-    """Static time order of [waypoints; single-support midpoints]: waypoint i
-    sorts as 2 i, the midpoint after it as 2 i + 1. Returns (order, where):
-    sorted = cat[order], cat = sorted[where]."""
-    idx = swing_phase_indices(st)
-    key = np.concatenate([2 * np.arange(st.n_waypoints), 2 * idx[:, :-1].reshape(-1) + 1])
+    """Static time order of [waypoints; swing midpoints]: waypoint i sorts as
+    2 i, the midpoint of interval i (after waypoint i) as 2 i + 1. Returns
+    (order, where): sorted = cat[order], cat = sorted[where]."""
+    key = np.concatenate([2 * np.arange(st.n_waypoints), 2 * swing_windows(st).intervals + 1])
     order = np.argsort(key, kind="stable")
     where = np.empty_like(order)
     where[order] = np.arange(order.size)
@@ -352,10 +363,10 @@ def midpoint_order(st: gait.GaitStructure) -> tuple[np.ndarray, np.ndarray]:
 
 
 def dynamics_samples(st: gait.GaitStructure, plan: dcm.DCMPlan):
-    """(X, Xd, Xdd, t) of the CoM at the waypoints and the single-support
-    midpoints, in time order (the samples of :func:`waypoint_and_midpoint_dynamics`)."""
-    idx = swing_phase_indices(st)
-    t_mid = 0.5 * (plan.t[idx[:, 1:]] + plan.t[idx[:, :-1]]).reshape(-1)
+    """(X, Xd, Xdd, t) of the CoM at the waypoints and the swing midpoints, in
+    time order (the samples of :func:`waypoint_and_midpoint_dynamics`)."""
+    i = swing_windows(st).intervals
+    t_mid = 0.5 * (plan.t[i] + plan.t[i + 1])
     c = dcm.evaluate(plan, t_mid)
     order, _ = midpoint_order(st)
     cat = lambda a, b: jnp.concatenate([a, b])[order]  # noqa: E731
@@ -366,21 +377,23 @@ def waypoint_and_midpoint_dynamics(model: PlannerModel, p: gait.GaitParams, st: 
                                    plan: dcm.DCMPlan, W: jax.Array,
                                    alive=None) -> tuple[WaypointDynamics, WaypointDynamics]:
     """:func:`waypoint_dynamics` plus computeIKwithCMM at the midpoints of the
-    single-support intervals (the swing QP's extra constraint samples, CoM from
-    the closed form), all in one time-ordered scan of warm-started IK solves.
-    Returns (at the n_w waypoints, at the (n_steps, n_ss) midpoints)."""
+    swing windows' intervals (the swing QP's extra constraint samples, CoM
+    from the closed form), all in one time-ordered scan of warm-started IK
+    solves; a midpoint two windows share (a run's flight) is solved once.
+    Returns (at the n_w waypoints, per step at its window's midpoints,
+    (n_steps, n_p - 1), :class:`SwingWindows`)."""
     return split_samples(st, dynamics_along(model, p, st, W, *dynamics_samples(st, plan), model.q_nominal,
                                             alive=alive))
 
 
 def split_samples(st: gait.GaitStructure, out):
     """Per-sample values in the time order of :func:`dynamics_samples` ->
-    (at the n_w waypoints, at the (n_steps, n_ss) midpoints)."""
-    idx = swing_phase_indices(st)
+    (at the n_w waypoints, per step at its window's midpoints (n_steps, n_p - 1))."""
+    win = swing_windows(st)
     n_w = st.n_waypoints
     _, where = midpoint_order(st)
     at_w = jax.tree_util.tree_map(lambda a: a[where[:n_w]], out)
-    at_mid = jax.tree_util.tree_map(lambda a: a[where[n_w:]].reshape(idx[:, 1:].shape + a.shape[1:]), out)
+    at_mid = jax.tree_util.tree_map(lambda a: a[where[n_w:]][win.mid], out)
     return at_w, at_mid
 
 
@@ -399,18 +412,23 @@ def offsets_from_cam_rate(plan: dcm.DCMPlan, cam_rate: jax.Array, mass) -> jax.A
     return dcm.cam_offset(h, cam_rate[:, :2], plan.b, mass) * plan.contact[:, None]
 
 
-def cop_on_contact_plane(x, f, cam_rate, z0) -> jax.Array:
+def cop_on_contact_plane(x, f, cam_rate, z0, unloaded) -> jax.Array:
     """(N, 3) CoP of eq. (6) from CoM x, contact force f = m (x_ddot - g) and the
-    CAM rate, each sample measured from (and returned on) its contact plane z0."""
-    cop_xy = jax.vmap(dcm.cop_from_wrench)(x.at[:, 2].add(-z0), f, cam_rate)
-    return jnp.concatenate([cop_xy, z0[:, None]], axis=1)
+    CAM rate, each sample measured from (and returned on) its contact plane z0.
+    A sample with no contact force (|f| below ``gait.NO_FORCE``: a run's
+    flight, take-off and touch-down) has no CoP; it gets ``unloaded`` (N, 3),
+    the desired CoP, so that it reads as no error."""
+    none = jnp.linalg.norm(f, axis=1) <= gait.NO_FORCE
+    f_safe = f.at[:, 2].set(jnp.where(none, 1.0, f[:, 2]))
+    cop_xy = jax.vmap(dcm.cop_from_wrench)(x.at[:, 2].add(-z0), f_safe, cam_rate)
+    return jnp.where(none[:, None], unloaded, jnp.concatenate([cop_xy, z0[:, None]], axis=1))
 
 
 def multibody_cop(plan: dcm.DCMPlan, cam_rate: jax.Array, mass) -> jax.Array:
     """(n_w, 3) CoP of eq. (6) at the waypoints from the planned CoM acceleration
     and the multi-body CAM rate (the validation quantity of Fig. 4)."""
     f = dcm.contact_force(plan.X, plan.E, plan.b, mass)  # = m (x_ddot - g): eq. (5)
-    return cop_on_contact_plane(plan.X, f, cam_rate, contact_plane_z(plan))
+    return cop_on_contact_plane(plan.X, f, cam_rate, contact_plane_z(plan), plan.P)
 
 
 # --- Algorithm 1 with the swing QP (lines 8-21) --------------------------------
@@ -444,15 +462,52 @@ class PlannerSettings(NamedTuple):
     limit_backoff: float = 0.98
 
 
-def swing_phase_indices(st: gait.GaitStructure) -> np.ndarray:
-    """(n_steps, n_ss + 1) static waypoint indices of each single-support phase."""
-    out, i = [], 0
-    for kind, _ in st.phases:
-        n = st.intervals(kind)
-        if kind == "ss":
-            out.append(np.arange(i, i + n + 1))
-        i += n
-    return np.stack(out)
+class SwingWindows(NamedTuple):
+    """Static sample layout of the swing QPs (:func:`swing_windows`), numpy.
+
+    Step k's window holds the waypoints from its lift-off to its touch-down.
+    The windows of one gait may differ in length (a run's first and last
+    steps cross one flight, the others two), and the QPs are vmapped over
+    the steps, so each is padded to the longest, n_p waypoints: the padding
+    repeats the window's first interior waypoint (and midpoint) with cost
+    weight 0. A repeated constraint row changes no QP's solution."""
+
+    idx: np.ndarray  # (n_steps, n_p) waypoint index of each QP sample
+    weight: np.ndarray  # (n_steps, n_p) cost weight: 1, 0 on the padding
+    intervals: np.ndarray  # (n_mid,) sorted waypoint intervals i in some window (midpoint of t_i, t_i+1)
+    mid: np.ndarray  # (n_steps, n_p - 1) each window's midpoints, as positions in ``intervals``
+
+
+@functools.lru_cache(maxsize=64)
+def swing_windows(st: gait.GaitStructure) -> SwingWindows:
+    """Each step's swing window (:class:`SwingWindows`), the waypoint
+    layout of :func:`swing_schedule`: in a walk single support k; in a run
+    the flight before stance k (k > 1), stance k and the flight after it
+    (k < n). A walk's windows are all n_ss + 1 waypoints, with no padding."""
+    start, i = {}, 0
+    for kind, k in st.phases:
+        start[kind, k] = i
+        i += st.intervals(kind)
+    spans = []
+    for k in range(1, st.n_steps + 1):
+        a, b = start["ss", k], start["ss", k] + st.n_ss
+        if st.running and k > 1:
+            a = start["fl", k - 1]
+        if st.running and k < st.n_steps:
+            b = start["fl", k] + st.n_fl
+        spans.append((a, b))
+    n_p = 1 + max(b - a for a, b in spans)
+    intervals = np.unique(np.concatenate([np.arange(a, b) for a, b in spans]))
+    pos = {int(j): n for n, j in enumerate(intervals)}
+    idx, weight, mid = [], [], []
+    for a, b in spans:
+        pad = n_p - 1 - (b - a)
+        w = np.arange(a, b + 1)
+        idx.append(np.concatenate([w[:1], np.repeat(w[1], pad + 1), w[2:]]))
+        weight.append(np.concatenate([[1.0, 1.0], np.zeros(pad), np.ones(b - a - 1)]))
+        m = np.asarray([pos[j] for j in range(a, b)])
+        mid.append(np.concatenate([np.repeat(m[0], pad + 1), m[1:]]))
+    return SwingWindows(np.stack(idx), np.stack(weight), intervals, np.stack(mid))
 
 
 class CAMPlan(NamedTuple):
@@ -476,26 +531,28 @@ def _swing_update(model, p, st, plan, dyn, mid, W, W_def, s: PlannerSettings, ca
                   limit_scale=None):
     """Lines 15-18: one QP per swing phase (vmapped over the steps), the new W
     and the CAM rate of eq. (20) predicted by the QP's linear model. ``mid``:
-    computeIKwithCMM at the single-support midpoints (more constraint
+    computeIKwithCMM at the swing windows' midpoints (more constraint
     samples), or None (constraints at the waypoints only, as the paper).
     ``limit_scale`` (n_steps, 2, n_leg): factors on each phase's joint velocity
     and acceleration bounds (:func:`jaxcam.validate.plan_within_limits`)."""
-    idx = swing_phase_indices(st)
+    win = swing_windows(st)
+    idx = win.idx
     starts, durations, sides = swing_phases(p, st)
-    fs = gait.footsteps(p, st)
-    floor = jnp.minimum(fs.pos[:-2, 2], fs.pos[2:, 2])  # lower of the two footholds of each step
+    floor = swing_floor(p, st)
     take = lambda a: a[idx]  # noqa: E731
     data = swing_qp.PhaseData(
         tau=plan.t[idx] - starts[:, None], J_inv=take(dyn.J_inv), J_dot=take(dyn.J_dot), A_l=take(dyn.A_l),
         A_l_dot=take(dyn.A_l_dot), qd=take(dyn.qd), qdd=take(dyn.qdd), cam=take(dyn.cam),
         cam_rate=take(dyn.cam_rate), cam_ref=cam_ref[idx], cam_rate_ref=cam_rate_ref[idx],
+        weight=jnp.asarray(win.weight, plan.t.dtype),
     )
     # the midpoints between the phase's waypoints (IK there too): more constraint samples
     mids = None
     if mid is not None:
         tau_mid = 0.5 * (data.tau[:, 1:] + data.tau[:, :-1])
         mids = data._replace(tau=tau_mid, J_inv=mid.J_inv, J_dot=mid.J_dot, A_l=mid.A_l, A_l_dot=mid.A_l_dot,
-                             qd=mid.qd, qdd=mid.qdd, cam=None, cam_rate=None, cam_ref=None, cam_rate_ref=None)
+                             qd=mid.qd, qdd=mid.qdd, cam=None, cam_rate=None, cam_ref=None, cam_rate_ref=None,
+                             weight=None)
     qd_max = model.qd_max * s.qd_scale * s.limit_backoff
     qdd_max = model.qdd_max * s.qdd_scale * s.limit_backoff
 
@@ -518,14 +575,20 @@ def _swing_update(model, p, st, plan, dyn, mid, W, W_def, s: PlannerSettings, ca
         return r._replace(W=keep(r.W, W_k), cam=keep(r.cam, data_k.cam), cam_rate=keep(r.cam_rate, data_k.cam_rate))
 
     res = jax.vmap(one)(data, mids, W, W_def, durations, floor, jnp.asarray(sides), warm, limit_scale)
-    cam_rate = dyn.cam_rate.at[idx.reshape(-1)].set(res.cam_rate.reshape(-1, 3))
+    # the QPs' predicted changes added up: where two swings share a sample (a run's
+    # flight), the CAM rate moves with both legs. Both QPs correct the same CAM
+    # there (a Jacobi step); solving them in turn (Gauss-Seidel) took Algorithm 1
+    # the same 23 iterations on a run (issue 21's note): the CAM weight is light
+    change = (res.cam_rate - data.cam_rate) * data.weight[..., None]
+    cam_rate = dyn.cam_rate.at[idx.reshape(-1)].add(change.reshape(-1, 3))
     return res, cam_rate
 
 
 def _cold_start(st: gait.GaitStructure, n_sw: int, midpoints: bool = True) -> QPSolution:
     """A zero QPSolution per swing phase (a cold start) with the swing QP's sizes."""
     n = 3 * (n_sw - 2) * 6
-    n_s = 2 * st.n_ss - 1 if midpoints else st.n_ss - 1  # interior waypoints (+ midpoints)
+    n_p = swing_windows(st).idx.shape[1]
+    n_s = 2 * n_p - 3 if midpoints else n_p - 2  # interior waypoints (+ midpoints)
     m = n_s * (6 + 2 * 6)  # samples x (cartesian, q_dot, q_ddot)
     z = lambda *shape: jnp.zeros((st.n_steps,) + shape)  # noqa: E731
     i = jnp.zeros(st.n_steps, jnp.int32)
@@ -588,14 +651,6 @@ IMPLICIT_CYCLES = 5
 """... and the cycles at most."""
 
 
-def require_plannable(st: gait.GaitStructure) -> None:
-    """Refuse, with the field, a structure that Algorithm 1 cannot plan yet: a
-    run (its swings cross the flights, where both feet swing)."""
-    if st.running:
-        raise ValueError("structure.mode: 'run': Algorithm 1 through flight (both legs' swing across a flight) "
-                         "is not built yet; `jaxcam dcm` plans a run's CoM (issue 21)")
-
-
 def plan_cam(model: PlannerModel, p: gait.GaitParams, st: gait.GaitStructure, method: str = "cam",
              settings: PlannerSettings | None = None, max_iter: int = 5, n_sw: int = 5,
              cam_ref: jax.Array | None = None, cam_rate_ref: jax.Array | None = None,
@@ -651,7 +706,6 @@ def plan_cam(model: PlannerModel, p: gait.GaitParams, st: gait.GaitStructure, me
         raise ValueError(f"method = {method!r}: allowed {', '.join(METHODS)}")
     if diff not in ("none", "implicit"):
         raise ValueError(f"plan_cam diff = {diff!r}: allowed 'none', 'implicit'")
-    require_plannable(st)
     s = PlannerSettings() if settings is None else settings
     use_swing = method in ("swing", "cam")
     use_offsets = method in ("ecmp", "cam")

@@ -44,6 +44,7 @@ import mujoco
 import numpy as np
 
 from jaxcam.gait import SUPPORT_DOUBLE, SUPPORT_FLIGHT, SUPPORT_LEFT, SUPPORT_RIGHT
+from jaxcam.rotations import euler_of
 
 
 
@@ -113,6 +114,7 @@ class RolloutLog(NamedTuple):
     com: jax.Array  # (N, 3)
     base_z: jax.Array  # (N,)
     tilt: jax.Array  # (N,) rad
+    base_rpy: jax.Array  # (N, 3) rad, the base's roll, pitch, yaw (R = Rz Ry Rx, rotations.euler_of)
     min_body_z: jax.Array  # (N,) lowest origin of the bodies above the ankles
     q_err: jax.Array  # (N,) max |q - q_ref| over the leg joints
     slip: jax.Array  # (N, 2) accumulated horizontal sole travel while loaded, per foot
@@ -376,7 +378,8 @@ def rollout(rm: RolloutModel, s: RolloutSettings, ref: Reference) -> RolloutLog:
         z_axis = dn.xmat[rm.root_body, 2, 2]
         rec = RolloutLog(
             cop=cop, force=force, foot_fz=fz, com=dn.subtree_com[rm.root_body], base_z=dn.xpos[rm.root_body, 2],
-            tilt=jnp.arccos(jnp.clip(z_axis, -1.0, 1.0)), min_body_z=jnp.min(dn.xpos[jnp.asarray(rm.upper_bodies), 2]),
+            tilt=jnp.arccos(jnp.clip(z_axis, -1.0, 1.0)), base_rpy=euler_of(dn.xmat[rm.root_body]),
+            min_body_z=jnp.min(dn.xpos[jnp.asarray(rm.upper_bodies), 2]),
             q_err=jnp.max(jnp.abs(d.qpos[rm.leg_qpos] - ref_k.qpos[rm.leg_qpos])),
             slip=slip, saturated=jnp.any(sat), saturated_run=longest, sole=xy,
         )

@@ -133,6 +133,15 @@ def euler_rotation(rpy):
     return rz(rpy[2]) @ ry(rpy[1]) @ rx(rpy[0])
 
 
+def euler_of(R):
+    """(roll, pitch, yaw) of R = Rz(yaw) Ry(pitch) Rx(roll), the inverse of
+    :func:`euler_rotation` for |pitch| < pi / 2 (a base's or a sole's
+    attitude; at pitch +-pi / 2 roll and yaw share one axis)."""
+    return jnp.stack([jnp.arctan2(R[..., 2, 1], R[..., 2, 2]),
+                      jnp.arctan2(-R[..., 2, 0], jnp.hypot(R[..., 2, 1], R[..., 2, 2])),
+                      jnp.arctan2(R[..., 1, 0], R[..., 0, 0])], axis=-1)
+
+
 def euler_rate_matrix(rpy):
     """E with omega_world = E (roll_dot, pitch_dot, yaw_dot) for R = Rz Ry Rx."""
     Rz = rz(rpy[2])

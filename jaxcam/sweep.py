@@ -21,8 +21,13 @@ summary.json counts them (``grid_size``, ``evaluated``).
 Feasibility, one reason code per gait and method (the first that applies,
 in this order, :data:`REASONS`):
 
+  flight_out_of_reach       the first IK solve that did not converge is in a run's flight
+                            (take-off to touch-down): the legs cannot reach the footholds
+                            from the ballistic CoM
   ik_unreachable            an IK solve at a waypoint or dense sample did not converge
   numerical_error           a non-finite number in the plan or its validation
+  sole_below_floor          a swinging sole's lowest corner more than ``SOLE_TOLERANCE``
+                            below the floor (dense samples, lift-off to touch-down)
   joint_velocity_limit      max |q_dot| / q_dot_max > 1 on a leg joint (dense samples)
   joint_acceleration_limit  max |q_ddot| / q_ddot_max > 1
   joint_torque_limit        max |tau| / tau_max > 1 on a motor: the inverse dynamics of the
@@ -65,8 +70,13 @@ from jaxcam.pipeline import sole_half_sizes
 from jaxcam.solvers import Status
 from jaxcam.workers import resolve_workers, worker_pool
 
-REASONS = ("feasible", "ik_unreachable", "numerical_error", "joint_velocity_limit", "joint_acceleration_limit",
-           "joint_torque_limit", "contact_force", "cop_outside_sole", "qp_infeasible", "not_converged")
+REASONS = ("feasible", "flight_out_of_reach", "ik_unreachable", "numerical_error", "sole_below_floor",
+           "joint_velocity_limit", "joint_acceleration_limit", "joint_torque_limit", "contact_force",
+           "cop_outside_sole", "qp_infeasible", "not_converged")
+SOLE_TOLERANCE = 1e-3
+"""m: how far a swinging sole's corner may go below the floor before the gait
+is ``sole_below_floor`` (a scrape the soles' rubber takes; the IK holds the
+lift-off and touch-down poses on the floor to ~1e-9 m)."""
 DERIVED = ("step_duration", "ds_share")
 LIMIT_SCALES = ("qd_scale", "qdd_scale", "tau_scale", "mu_scale", "limit_backoff")
 """``limits:`` of a sweep YAML: factors on the robot's joint velocity, acceleration
@@ -327,11 +337,13 @@ def continued_starts(model: planner.PlannerModel, pb: gait.GaitParams, st: gait.
     return jax.vmap(one)(pb, neighbour, has)
 
 
-def verdict(method: str, settings: planner.PlannerSettings, cp: planner.CAMPlan, m: validate.DenseMotion,
-            met: dict[str, jax.Array], cop_margin) -> dict[str, jax.Array]:
+def verdict(method: str, st: gait.GaitStructure, settings: planner.PlannerSettings, cp: planner.CAMPlan,
+            m: validate.DenseMotion, met: dict[str, jax.Array], cop_margin) -> dict[str, jax.Array]:
     """One gait's reason code (:data:`REASONS`) and margins from its plan, dense
     motion and their metrics (:func:`jaxcam.validate.metrics`)."""
     ik_ok = jnp.all(cp.dyn.ik_converged) & jnp.all(m.ik_converged)
+    flight_ok = ~validate.flight_unreached(st, m, cp.dyn.ik_converged) if st.running else jnp.asarray(True)
+    floor_ok = met["sole_clearance_min"] >= -SOLE_TOLERANCE
     finite = jnp.all(jnp.isfinite(m.qpos)) & jnp.all(jnp.isfinite(m.cop)) & jnp.all(jnp.isfinite(cp.delta_e_xy))
     # the ratios against the limits the sweep asked for (the robot's x LIMIT_SCALES)
     qd_ratio = met["qdot_ratio_max"] / settings.qd_scale
@@ -347,7 +359,9 @@ def verdict(method: str, settings: planner.PlannerSettings, cp: planner.CAMPlan,
     qp_infeasible = jnp.any((status == Status.PRIMAL_INFEASIBLE) | (status == Status.DUAL_INFEASIBLE))
     qp_stalled = jnp.any((status == Status.MAX_ITER) | (status == Status.NUMERICAL_ERROR))
     converged = (cp.converged | (method == "baseline")) & ~qp_stalled
-    checks = [~ik_ok, ~finite, ~qd_ok, ~qdd_ok, ~tau_ok, ~contact_ok, ~cop_ok, qp_infeasible, ~converged]
+    checks = [~flight_ok, ~ik_ok, ~finite, ~floor_ok, ~qd_ok, ~qdd_ok, ~tau_ok, ~contact_ok, ~cop_ok, qp_infeasible,
+              ~converged]
+    assert len(checks) == len(REASONS) - 1
     reason = jnp.int32(0)
     for code in range(len(checks), 0, -1):  # the first failing check wins
         reason = jnp.where(checks[code - 1], code, reason)
@@ -364,6 +378,7 @@ def verdict(method: str, settings: planner.PlannerSettings, cp: planner.CAMPlan,
         "cop_err_max_x": met["cop_err_max_x"],
         "cop_err_max_y": met["cop_err_max_y"],
         "ik_residual_max": jnp.maximum(met["ik_residual_max"], validate.worst(cp.dyn.ik_residual)),
+        "sole_clearance_min": clean(met["sole_clearance_min"]),
         "iterations": cp.iterations,
         # the least factor plan_within_limits put on a swing QP's joint bound (1: none needed)
         "limit_scale_min": jnp.min(cp.limit_scale),
@@ -447,7 +462,7 @@ def chunk_pieces(robot_name: str, st: gait.GaitStructure, method: str, cfg: Swee
             return jax.lax.map(lambda pm: validate.metrics(model, pm[0], st, pm[1], half), (pb, m))
 
         def final(pb, settings, margin, cp, m, met):
-            out = vm(lambda cp, m, met: verdict(method, settings, cp, m, met, margin))(cp, m, met)
+            out = vm(lambda cp, m, met: verdict(method, st, settings, cp, m, met, margin))(cp, m, met)
             return out, vm(lambda p, cp: planner.PlanStart.of(cp).relative(p, st))(pb, cp)
 
         fns = {"start": start, "plan": plan, "dense": dense, "update": update, "metrics": metrics, "final": final}
@@ -505,7 +520,7 @@ def _executable(key, fn, args):
 # --- the sweep runner ------------------------------------------------------------
 
 RESULT_COLUMNS = ["reason", "feasible", "cop_margin_min", "qdot_ratio_max", "qddot_ratio_max", "torque_ratio_max",
-                  "friction_ratio_max", "cop_err_mean_x",
+                  "friction_ratio_max", "sole_clearance_min", "cop_err_mean_x",
                   "cop_err_mean_y", "cop_err_max_x", "cop_err_max_y", "ik_residual_max", "iterations", "converged",
                   "qp_status_max", "qp_polished", "limit_scale_min",
                   "start_gait"]  # the gait whose converged state Algorithm 1 started from (-1: cold, iteration 0)
@@ -602,7 +617,7 @@ def chunk_executables(cfg: SweepConfig, inputs, method: str) -> tuple[dict, floa
 STATE_FIELDS = ("delta_e_xy", "W", "qp_x", "qp_z", "qp_y")
 """What a state file (``part_*.npz`` beside each refined part) keeps of each gait's
 final :class:`PlanStart` (relative form): the offsets, the swing and the QP iterates."""
-REUSABLE = {"feasible", "joint_velocity_limit", "joint_acceleration_limit", "joint_torque_limit", "contact_force",
+REUSABLE = {"feasible", "sole_below_floor", "joint_velocity_limit", "joint_acceleration_limit", "joint_torque_limit", "contact_force",
             "cop_outside_sole"}
 """Reasons whose plans are converged fixed points (a start for a neighbour): the
 plan is there, it is only the robot that cannot execute it."""
@@ -664,10 +679,11 @@ def neighbour_starts(cfg: SweepConfig, part: Path, method: str, idx: list[int], 
     return states, has, np.asarray([int(gaits[k]) for k in pick] + [-1] * (n - len(idx)))
 
 
-def _gait_columns(cfg: SweepConfig, base: dict, i: int) -> dict:
-    """Gait ``i``'s parameter columns, step duration and speed."""
-    full = base | cfg.rows[i]
-    T = float(full["t_ss"]) + float(full["t_ds"])
+def _gait_columns(cfg: SweepConfig, st: gait.GaitStructure, base: dict, i: int) -> dict:
+    """Gait ``i``'s parameter columns, step duration (the step period, lift-off
+    to lift-off: t_ss + t_ds in a walk, t_ss + t_flight in a run) and speed."""
+    full = gait.check_params(st, **(base | cfg.rows[i]))  # every key, a run's t_ds 0
+    T = float(full["t_ss"]) + float(full["t_ds"]) + float(full["t_flight"])
     L = float(np.mean(np.asarray(full["step_length"], float)))
     r = {"gait_index": i, "step_duration": T, "speed": L / T}
     for k in param_columns(cfg):
@@ -694,7 +710,7 @@ def compute_part(cfg: SweepConfig, idx: list[int], method: str, path: str | os.P
     dt = time.perf_counter() - t0
     out_rows = []
     for j, i in enumerate(idx):
-        r = _gait_columns(cfg, base, i) | {"method": method, "evaluation": "evaluated",
+        r = _gait_columns(cfg, st, base, i) | {"method": method, "evaluation": "evaluated",
                                            "seconds_per_gait": dt / len(idx), "start_gait": int(start_gait[j])}
         for k, v in res.items():
             r[k] = v[j].item()
@@ -1029,14 +1045,15 @@ def inferred_rows(cfg: SweepConfig, labels_by_method: dict) -> list[dict]:
     """The rows a complete refinement did not plan (``labels_by_method``: the planned
     reasons, :func:`refine_labels`): each gait's reason inferred from the uniform cell
     around it (:func:`jaxcam.refine.infer`), its margins NaN."""
-    base = dict(gait.load_gait(cfg.gait)[2].get("params", {}) or {})
+    st, _, gcfg = gait.load_gait(cfg.gait)
+    base = dict(gcfg.get("params", {}) or {})
     rows = []
     for m, labels in labels_by_method.items():
         for point, reason in refine.infer(cfg.refine_shape(), cfg.refine_stride, labels).items():
             if point in labels:
                 continue
             r = {c: "nan" for c in RESULT_COLUMNS + TIMING_COLUMNS}
-            r |= _gait_columns(cfg, base, cfg.gait_at(point)) | {"method": m, "evaluation": "inferred",
+            r |= _gait_columns(cfg, st, base, cfg.gait_at(point)) | {"method": m, "evaluation": "inferred",
                                                                   "reason": reason, "feasible": reason == "feasible"}
             rows.append({k: _fmt(v) for k, v in r.items()})
     return rows

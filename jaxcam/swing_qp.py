@@ -104,6 +104,7 @@ class PhaseData(NamedTuple):
     cam_rate: jax.Array
     cam_ref: jax.Array  # (n_p, 3) L_c^d
     cam_rate_ref: jax.Array
+    weight: jax.Array | None = None  # (n_p,) each waypoint's share of the cost (0: padding); None: all 1
 
 
 SWING_SOLVER = ADMM(check_every=5, scaling_sweeps=5, polish=True)
@@ -195,12 +196,16 @@ def build_swing_qp(data: PhaseData, mid: PhaseData | None, W: jax.Array, W_defau
     f_Ld = (jnp.einsum("nij,nj->ni", BM, cA) + jnp.einsum("nij,nj->ni", B, per["edr"])
             + jnp.einsum("nij,nj->ni", BdM, cV) + Ld_chi - data.cam_rate_ref)
 
+    wt = jnp.ones(n_p, W.dtype) if data.weight is None else data.weight
+
     def quad(F, f, Q):
-        return jnp.einsum("nia,i,nib->ab", F, Q, F), jnp.einsum("nia,i,ni->a", F, Q, f)
+        Fw = F * wt[:, None, None]
+        return jnp.einsum("nia,i,nib->ab", Fw, Q, F), jnp.einsum("nia,i,ni->a", Fw, Q, f)
 
     def quad_kron(r, c, Q):
         """quad of F = r' kron I_6 (the swing rates' own terms, Q3 and Q4): (r'r) kron diag(Q)."""
-        return jnp.kron(r.T @ r, jnp.diag(Q)), (r.T @ (c * Q)).reshape(-1)
+        rw = r * wt[:, None]
+        return jnp.kron(rw.T @ r, jnp.diag(Q)), (rw.T @ (c * Q)).reshape(-1)
 
     terms = [quad(F_L, f_L, Q1), quad(F_Ld, f_Ld, Q2), quad_kron(v, cV, Q3), quad_kron(a, cA, Q4)]
     Pm = sum(t[0] for t in terms)

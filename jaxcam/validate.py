@@ -99,7 +99,7 @@ def dense_motion_of(model: PlannerModel, p: gait.GaitParams, st: gait.GaitStruct
     cop_ref = _interp(times, plan.t, plan.P)
     z0 = cop_ref[:, 2]
     f = model.mass * (c.xdd + jnp.array([0.0, 0.0, gait.GRAVITY]))  # eq. (5): m (x_ddot - g)
-    cop = cop_on_contact_plane(c.x, f, cam_rate, z0)
+    cop = cop_on_contact_plane(c.x, f, cam_rate, z0, cop_ref)
     # the whole-body motion in the full model's MuJoCo layout (q_f at nominal)
     return DenseMotion(times, model.full_qpos(q), model.full_qvel(qd), model.full_qvel(qdd), support, c.x, c.xdd, cop_ref, _interp(times, plan.t, plan.E), cop, cam,
                        cam_rate, res, ok, stance)
@@ -111,6 +111,8 @@ class MotionDynamics(NamedTuple):
     tau: jax.Array  # (N, nv) generalised forces of the full model; the six base rows are the residual
     wrench: dynamics.ContactWrenches  # (N, 2, ...) the soles' wrenches, left first
     friction: jax.Array  # (N, 2) |f_xy| / (mu f_z) of each loaded sole
+    sole_pos: jax.Array  # (N, 2, 3) the sole sites' positions, left first
+    sole_rot: jax.Array  # (N, 2, 3, 3) their orientations (x along the sole, z its normal)
 
 
 def motion_dynamics(model: PlannerModel, m: DenseMotion) -> MotionDynamics:
@@ -131,7 +133,7 @@ def motion_dynamics(model: PlannerModel, m: DenseMotion) -> MotionDynamics:
                                       model.sole_half)
         ext = dynamics.ExternalWrenches(bodies, w.cop, w.force, w.moment)
         tau = dynamics.inverse_dynamics_from_frames(tree, fr, v, a, ext)
-        return tau, w, dynamics.friction_ratio(w, model.mu)
+        return tau, w, dynamics.friction_ratio(w, model.mu), fr.site_xpos[sites], R
 
     return MotionDynamics(*jax.vmap(one)(m.qpos, m.qvel, m.qacc, m.support, m.com, m.com_acc, m.cam_rate, m.cop))
 
@@ -149,6 +151,42 @@ def cop_in_stance_sole(p: gait.GaitParams, st: gait.GaitStructure, m: DenseMotio
     at each dense sample (meaningful in single support)."""
     centre, yaw = stance_sole(p, st, m.stance)
     return jnp.einsum("nji,nj->ni", jax.vmap(rz)(yaw)[:, :2, :2], m.cop[:, :2] - centre[:, :2])
+
+
+def sole_clearance(model: PlannerModel, p: gait.GaitParams, st: gait.GaitStructure, m: DenseMotion,
+                   md: MotionDynamics) -> jax.Array:
+    """(n_steps,) over each swing (lift-off to touch-down, flights included),
+    the height of the swinging sole's lowest corner above the floor under it
+    (the lower of the two footholds it leaves and lands on, the swing QP's
+    floor): 0 at lift-off and touch-down, negative where the sole would
+    enter the ground. The swing QP holds the sole's centre above the floor
+    at its samples; a corner dips lower where the sole rolls or pitches,
+    and between the samples the quintic may dip too."""
+    starts, durations, right = planner.swing_phases(p, st)
+    inside = (m.t[None] >= starts[:, None]) & (m.t[None] <= starts[:, None] + durations[:, None])  # (n_steps, N)
+    floor = planner.swing_floor(p, st)
+    hx, hy = model.sole_half[:, 0], model.sole_half[:, 1]  # (2,)
+    sx = jnp.asarray([1.0, 1.0, -1.0, -1.0])
+    sy = jnp.asarray([1.0, -1.0, 1.0, -1.0])
+    corners = (sx[None, :, None] * hx[:, None, None] * md.sole_rot[:, :, None, :, 0]
+               + sy[None, :, None] * hy[:, None, None] * md.sole_rot[:, :, None, :, 1])  # (N, 2, 4, 3)
+    low = jnp.min(md.sole_pos[:, :, 2, None] + corners[..., 2], axis=2)  # (N, 2)
+    z = low[:, right.astype(int)].T  # (n_steps, N) the swinging sole's
+    return jnp.min(jnp.where(inside, z - floor[:, None], jnp.inf), axis=1)
+
+
+def flight_unreached(st: gait.GaitStructure, m: DenseMotion, reached_w: jax.Array) -> jax.Array:
+    """Whether the first sample the IK could not reach is in a flight (take-off
+    to touch-down): the waypoints' first (``reached_w``, (n_w,)), else the
+    dense motion's. A run's legs reach the floor from a CoM that the
+    flight has lifted; at the touch-down they are the most extended."""
+    free = jnp.asarray(gait.waypoint_rules(st)[0] == gait.WAYPOINT_FREE)
+    in_flight = m.support == gait.SUPPORT_FLIGHT
+
+    def first_is(ok, where):
+        return jnp.any(~ok) & where[jnp.argmax(~ok)]
+
+    return jnp.where(jnp.all(reached_w), first_is(m.ik_converged, in_flight), first_is(reached_w, free))
 
 
 def finite_dynamics(md: MotionDynamics) -> jax.Array:
@@ -199,6 +237,7 @@ def metrics(model: PlannerModel, p: gait.GaitParams, st: gait.GaitStructure, m: 
         "qddot_ratio_max": jnp.max(qdd_ratio),
         "qdot_ratio_per_joint": qd_ratio,
         "qddot_ratio_per_joint": qdd_ratio,
+        "sole_clearance_min": jnp.min(jnp.where(jnp.all(ok), sole_clearance(model, p, st, m, md), jnp.inf)),
         "ik_residual_max": worst(m.ik_residual),
         "ik_converged": jnp.all(m.ik_converged),
     }

@@ -385,14 +385,13 @@ def test_run_yaml_loads_and_plans():
     assert (sup == G.SUPPORT_FLIGHT).sum() == (st.n_steps - 1) * st.n_fl
 
 
-def test_cli_dcm_plans_a_run_and_plan_refuses_it(tmp_path, capsys):
+def test_cli_dcm_plans_a_run(tmp_path, capsys):
     from jaxcam.cli import main
 
     out = tmp_path / "run"
-    assert main(["dcm", "configs/gaits/paper_run.yaml", "--out", str(out), "--set", "n_steps=3",
+    assert main(["dcm", "configs/gaits/paper_run.yaml", "--out", str(out), "--set", "n_steps=3", "--set", "t_ss=0.25",
+                 "--set", "t_flight=0.08",
                  "--set", "step_length=0.3"]) == 0
     z = np.load(out / "dcm_plan.npz")
     assert (z["support"] == G.SUPPORT_FLIGHT).any()
     assert "0.909 m/s" in capsys.readouterr().out  # 0.3 m every t_ss + t_flight = 0.33 s
-    assert main(["plan", "configs/gaits/paper_run.yaml"]) == 2
-    assert "structure.mode: 'run'" in capsys.readouterr().err

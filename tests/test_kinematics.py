@@ -236,3 +236,18 @@ def test_closed_form_rates_equal_the_forward_mode_derivative(robot):
             np.testing.assert_allclose(got, want, rtol=0, atol=1e-10 * max(1.0, np.abs(want).max()), err_msg=name)
         A, A_dot = C.centroidal_momentum_matrix_and_rate(robot.kin, q, v)
         np.testing.assert_allclose(A_dot, T.A_G_dot, rtol=0, atol=1e-12)
+
+
+def test_euler_of_inverts_euler_rotation_and_rebuilds_the_matrix_at_the_singular_pitch():
+    """rotations.euler_of gives back (roll, pitch, yaw) of R = Rz Ry Rx for
+    |pitch| < pi / 2, and at pitch = +-pi / 2 (roll and yaw on one axis)
+    angles whose rotation is R."""
+    from jaxcam.rotations import euler_of, euler_rotation
+
+    rng = np.random.default_rng(5)
+    rpy = np.column_stack([rng.uniform(-np.pi, np.pi, 200), rng.uniform(-1.5, 1.5, 200), rng.uniform(-np.pi, np.pi, 200)])
+    R = jax.vmap(euler_rotation)(jnp.asarray(rpy))
+    np.testing.assert_allclose(euler_of(R), rpy, atol=1e-12)
+    for pitch in (np.pi / 2, -np.pi / 2):
+        R = euler_rotation(jnp.array([0.3, pitch, -1.1]))
+        np.testing.assert_allclose(euler_rotation(euler_of(R)), R, atol=1e-12)

@@ -168,7 +168,7 @@ def tight_limit(talos):
     baseline plan, the limit scale and the swing-leg velocity ratio."""
     model = planner.planner_model(talos)
     p = gait.make_params(ST, step_length=0.3, t_ss=0.7, t_ds=0.2, t_settle=0.6, com_height=0.82)
-    idx = planner.swing_phase_indices(ST)
+    idx = planner.swing_windows(ST).idx
     right = np.array([ST.swing_side(k) == "right" for k in range(1, ST.n_steps + 1)])
 
     def swing_leg_ratio(res, scale):
@@ -480,3 +480,116 @@ def test_each_foot_swings_exactly_where_it_bears_no_weight(mode):
         np.testing.assert_array_equal(dur, 0.6)
     else:
         np.testing.assert_allclose(dur, [0.33, 0.41, 0.41, 0.33], atol=1e-15)
+
+
+@pytest.mark.parametrize("mode", ["walk", "run"])
+def test_swing_windows_hold_each_swing_from_lift_off_to_touch_down(mode):
+    """Each step's QP samples (planner.swing_windows) are the waypoints from its
+    lift-off to its touch-down (planner.swing_schedule's times), each once
+    with weight 1; the padding to the longest window repeats the first
+    interior waypoint and midpoint with weight 0; the midpoints are those of
+    the window's intervals, each solved once however many windows share it.
+    A walk's windows are its single supports, unpadded."""
+    st = gait.GaitStructure(n_steps=4, n_ss=8, n_ds=2, n_fl=3, n_settle=2, mode=mode)
+    kw = dict(t_flight=0.08, t_ss=0.25) if mode == "run" else dict(t_ss=0.6, t_ds=0.2)
+    p = gait.make_params(st, step_length=0.3, **kw)
+    win = planner.swing_windows(st)
+    t = np.asarray(gait.waypoint_times(p, st))
+    lift, dur, _ = (np.asarray(a) for a in planner.swing_phases(p, st))
+    n_p = win.idx.shape[1]
+    assert n_p == (st.n_ss + 2 * st.n_fl + 1 if mode == "run" else st.n_ss + 1)
+    for k in range(st.n_steps):
+        idx, w = win.idx[k], win.weight[k]
+        own = idx[w > 0]
+        np.testing.assert_array_equal(own, np.arange(own[0], own[-1] + 1))  # every waypoint once, in order
+        np.testing.assert_allclose(t[own[[0, -1]]], [lift[k], lift[k] + dur[k]], atol=1e-14)
+        pad = np.flatnonzero(w == 0)
+        assert np.all(idx[pad] == own[1]) and np.all(np.isin(pad, np.arange(2, 2 + pad.size)))
+        mids = win.intervals[win.mid[k]]
+        np.testing.assert_array_equal(np.unique(mids), own[:-1])  # the window's intervals
+        assert np.all(mids[:pad.size + 1] == own[0])
+    assert len(set(win.intervals.tolist())) == win.intervals.size
+    if mode == "walk":
+        assert np.all(win.weight == 1.0)
+        single = np.isin(gait.support_of_segments(st), [gait.SUPPORT_LEFT, gait.SUPPORT_RIGHT])
+        np.testing.assert_array_equal(win.intervals, np.flatnonzero(single))
+    else:
+        assert win.weight.sum(1).tolist() == [st.n_ss + st.n_fl + 1] + [n_p] * (st.n_steps - 2) + [st.n_ss + st.n_fl + 1]
+
+
+def test_a_padded_swing_window_is_the_same_qp():
+    """A window padded as planner.swing_windows pads it (its first interior
+    waypoint and first midpoint repeated, the repeats with cost weight 0)
+    gives build_swing_qp the same cost to round-off and the same constraint
+    rows plus copies of rows it has (random per-sample data: this is
+    algebra)."""
+    rng = np.random.default_rng(1)
+    n_p, nv, n_sw, T, pad = 6, 18, 5, 0.7, 3
+    r = lambda *shape: jnp.asarray(rng.normal(size=shape))  # noqa: E731
+
+    def phase(tau):
+        n = tau.shape[0]
+        return swing_qp.PhaseData(tau=jnp.asarray(tau), J_inv=r(n, nv, nv), J_dot=r(n, nv, nv), A_l=r(n, 3, nv),
+                                  A_l_dot=r(n, 3, nv), qd=r(n, nv), qdd=r(n, nv), cam=r(n, 3), cam_rate=r(n, 3),
+                                  cam_ref=r(n, 3), cam_rate_ref=r(n, 3), weight=jnp.ones(n))
+
+    tau = np.linspace(0.0, T, n_p)
+    data, mid = phase(tau), phase(0.5 * (tau[1:] + tau[:-1]))
+    rep_w = np.concatenate([[0, 1], np.repeat(1, pad), np.arange(2, n_p)])
+    rep_m = np.concatenate([np.repeat(0, pad), np.arange(n_p - 1)])
+    padded = jax.tree_util.tree_map(lambda a: a[rep_w], data)._replace(
+        weight=jnp.asarray(np.concatenate([[1.0, 1.0], np.zeros(pad), np.ones(n_p - 2)])))
+    mid_p = jax.tree_util.tree_map(lambda a: a[rep_m], mid)
+    W = 0.05 * r(3 * n_sw, 6)
+    args = (W, W, T, -0.01, True, jnp.arange(12, 18), jnp.full(6, 5.0), jnp.full(6, 30.0), swing_qp.SwingWeights(),
+            swing_qp.SwingBounds())
+    qp = swing_qp.build_swing_qp(data, mid, *args)[0]
+    qp_p = swing_qp.build_swing_qp(padded, mid_p, *args)[0]
+    np.testing.assert_allclose(qp_p.P, qp.P, rtol=1e-12, atol=1e-12 * np.abs(qp.P).max())
+    np.testing.assert_allclose(qp_p.q, qp.q, rtol=1e-12, atol=1e-12 * np.abs(qp.q).max())
+    # the constraint samples: interior waypoints then midpoints; each padded sample is one of the originals
+    sample_of = np.concatenate([rep_w[1:-1] - 1, (n_p - 2) + rep_m])
+    n_s, n_s_p = 2 * n_p - 3, sample_of.size
+    keep = np.concatenate([b * n_s * 6 + (6 * sample_of[:, None] + np.arange(6)).reshape(-1) for b in range(3)])
+    for a, b_ in ((qp_p.A.dense(), qp.A.dense()[keep]), (qp_p.l, qp.l[keep]), (qp_p.u, qp.u[keep])):
+        np.testing.assert_allclose(a, b_, rtol=1e-13, atol=1e-13)
+    assert set(sample_of.tolist()) == set(range(n_s)) and n_s_p == n_s + 2 * pad
+
+
+RUN = gait.GaitStructure(n_steps=3, n_ss=10, n_fl=4, n_settle=4, mode="run")
+
+
+@pytest.fixture(scope="module")
+def run_plans(talos):
+    """A short run (3 steps of 0.2 m, the last half, 0.3 s stances, 0.06 s
+    flights): the baseline and Algorithm 1 through its flights."""
+    model = planner.planner_model(talos)
+    p = gait.make_params(RUN, step_length=0.2, last_step_scale=0.5, t_ss=0.3, t_flight=0.06, t_settle=0.6,
+                         com_height=0.78, step_width=0.2, swing_height=0.05)
+    s = planner.PlannerSettings(tol=1e-7)
+    plan = jax.jit(lambda p, method: planner.plan_cam(model, p, RUN, method=method, settings=s, max_iter=40),
+                   static_argnums=1)
+    return model, p, plan(p, "baseline"), plan(p, "cam")
+
+
+def test_algorithm_1_plans_a_run_through_its_flights(run_plans):
+    """Algorithm 1 on a run converges with every swing QP solved (their
+    windows cross the flights, where both legs swing and both QPs act on
+    the same CAM); the offsets act only in contact, the eCMP is the CoM
+    from take-off to touch-down; and the CAM-aware swings lower the legs'
+    pitch momentum in flight, where no contact can absorb it (the paper's
+    Fig. 10 mechanism; on this gait by 22 %: the flights lie at the ends
+    of the swings, where the Cartesian box narrows to the default swing)."""
+    model, p, base, cam = run_plans
+    assert bool(cam.converged) and np.all(np.asarray(cam.qp_status) == 1)
+    assert bool(np.all(base.dyn.ik_converged)) and bool(np.all(cam.dyn.ik_converged))
+    contact = np.asarray(cam.plan.contact) > 0
+    delta = np.asarray(cam.delta_e_xy)
+    assert np.all(delta[~contact] == 0.0) and np.abs(delta[contact]).max() > 1e-3
+    free = gait.waypoint_rules(RUN)[0] == gait.WAYPOINT_FREE
+    np.testing.assert_allclose(np.asarray(cam.plan.E)[free], np.asarray(cam.plan.X)[free], atol=1e-12)
+    # both legs swing in every flight: the middle step's window holds both flights
+    fl = np.flatnonzero(np.asarray(gait.support_of_segments(RUN)) == gait.SUPPORT_FLIGHT)
+    assert set(fl) <= set(planner.swing_windows(RUN).idx[1].tolist())
+    pitch = lambda cp: np.abs(np.asarray(cp.dyn.cam)[fl, 1]).max()  # noqa: E731
+    assert pitch(cam) < 0.85 * pitch(base), (pitch(cam), pitch(base))

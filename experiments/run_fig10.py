@@ -1,0 +1,139 @@
+"""The paper's running result (Sec. VII-C, Fig. 10) on Talos: the base's pitch
+and roll over a run, the 3D-DCM baseline against the CAM-aware planner
+(Algorithm 1), flights shaded.
+
+Each method plans the run (`jaxcam.pipeline.run_plan`, the 1 kHz dense
+check; plan_<method>.npz as `jaxcam plan` writes it), and both plans are
+rolled out in MJX in one batch with the tracking controller of
+`jaxcam.rollout` (`jaxcam validate`'s). The planner prescribes the base's
+orientation (yaw only; the upper body is held at its nominal posture, issue
+21's build 2 is not built), so the planned pitch is flat, and what moves the
+base is the CAM the plan's legs make and no contact can absorb. Reported per
+method: the planned legs' CAM in flight (max |L| per axis over the 1 kHz
+flight samples), the planned joint velocity ratio, the plan's reason as the
+sweep would give it, and in MJX whether it stays up, its base pitch and roll
+peak to peak over the run (up to a fall), and its torque saturation.
+
+    python experiments/run_fig10.py --out results/fig10 [--gait configs/gaits/paper_run.yaml] [--set key=value]
+
+writes summary.json, base_pitch.png / .svg and the two plan files into --out.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+
+import jax
+import numpy as np
+
+from jaxcam import gait, mjx_validate, pipeline, rollout
+from jaxcam.cli import parse_sets
+from jaxcam.robot import load_robot
+from jaxcam.rotations import euler_of, quat_to_mat
+
+METHODS = ("baseline", "cam")
+
+
+def flight_spans(t: np.ndarray, support: np.ndarray) -> list[tuple[float, float]]:
+    """(start, end) of each run of flight samples."""
+    fl = np.concatenate([[False], support == gait.SUPPORT_FLIGHT, [False]])
+    edges = np.flatnonzero(np.diff(fl.astype(int)))
+    return [(float(t[a]), float(t[min(b, t.size - 1)])) for a, b in zip(edges[::2], edges[1::2])]
+
+
+def peak_to_peak(x: np.ndarray) -> float:
+    x = x[np.isfinite(x)]
+    return float(x.max() - x.min()) if x.size else float("nan")
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--gait", default="configs/gaits/paper_run.yaml")
+    ap.add_argument("--set", action="append", default=[], metavar="KEY=VALUE")
+    ap.add_argument("--max-iter", type=int, default=30)
+    ap.add_argument("--dt", type=float, default=0.002, help="MJX physics step (s)")
+    ap.add_argument("--out", default="results/fig10")
+    args = ap.parse_args(argv)
+    jax.config.update("jax_enable_x64", True)
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    robot = load_robot("talos")
+    st, p, _ = gait.load_gait(args.gait, parse_sets(args.set))
+
+    plans, summary = {}, {"gait": args.gait, "sets": args.set, "methods": {}}
+    for method in METHODS:
+        res = pipeline.run_plan(robot, st, p, method=method, max_iter=args.max_iter)
+        path = pipeline.save_plan_npz(out / f"plan_{method}.npz", robot, res)
+        plans[method] = dict(np.load(path))
+        d = plans[method]
+        fl = d["support"] == gait.SUPPORT_FLIGHT
+        m = res.metrics
+        summary["methods"][method] = {
+            "converged": m["converged"], "iterations": m["iterations"], "qp_status": m["qp_status"],
+            "qdot_ratio_max": m["qdot_ratio_max"], "qddot_ratio_max": m["qddot_ratio_max"],
+            "torque_ratio_max": m["torque_ratio_max"], "cop_margin_min": m["cop_margin_min"],
+            "sole_clearance_min": m["sole_clearance_min"],
+            "cam_flight_max_abs": np.abs(d["cam_multibody"][fl]).max(axis=0).tolist(),  # kg m^2/s, x y z
+            "cam_rate_flight_max_abs": np.abs(d["cam_rate_multibody"][fl]).max(axis=0).tolist(),
+        }
+        print(f"{method}: planned, {m['iterations']} iterations (converged {m['converged']}), "
+              f"legs' CAM in flight max |L| {np.round(summary['methods'][method]['cam_flight_max_abs'], 2)}")
+
+    import mujoco
+
+    d0 = plans[METHODS[0]]
+    mj = mujoco.MjModel.from_xml_string(str(d0["model_xml"]))
+    rm = rollout.rollout_model(mj, d0["leg_dofs"], dt=args.dt)
+    n = rollout.grid_samples(rm, d0["t"]).shape[0] + int(round(mjx_validate.HOLD_SECONDS / args.dt))
+    refs = [rollout.reference_from_plan(rm, plans[k], n) for k in METHODS]
+    runner = mjx_validate.Runner(rm, len(METHODS), n)
+    logs, mets = runner(refs)
+
+    t = np.arange(n) * args.dt
+    t_end = float(d0["t"][-1])
+    plan_rpy = np.asarray(euler_of(quat_to_mat(refs[0].qpos[:, 3:7])))
+    curves = {}
+    for k, method in enumerate(METHODS):
+        rpy = np.asarray(logs[k].base_rpy)
+        met = mets[k]
+        alive = (t <= t_end) & (t < (met["mjx_t_fall"] if met["mjx_fell"] else np.inf))
+        dev = np.where(alive[:, None], rpy - plan_rpy, np.nan)  # the base's attitude off the plan's
+        curves[method] = dev
+        summary["methods"][method].update(
+            mjx_fell=bool(met["mjx_fell"]), mjx_t_fall=met["mjx_t_fall"],
+            mjx_torque_sat_share=met["mjx_torque_sat_share"], mjx_torque_sat_longest=met["mjx_torque_sat_longest"],
+            mjx_pitch_peak_to_peak=peak_to_peak(dev[:, 1]), mjx_roll_peak_to_peak=peak_to_peak(dev[:, 0]),
+            mjx_missed=mjx_validate.mjx_missed(met),
+        )
+        s = summary["methods"][method]
+        print(f"{method}: MJX {'fell at %.2f s' % met['mjx_t_fall'] if met['mjx_fell'] else 'stays up'}; base pitch "
+              f"{np.degrees(s['mjx_pitch_peak_to_peak']):.1f} deg, roll {np.degrees(s['mjx_roll_peak_to_peak']):.1f} deg "
+              f"peak to peak; torque saturated {100 * met['mjx_torque_sat_share']:.0f} % of the steps")
+    (out / "summary.json").write_text(json.dumps(summary, indent=1))
+
+    import matplotlib.pyplot as plt
+
+    from jaxcam.maps import METHOD_STYLE
+    from jaxcam.plots import _save  # sets the Agg backend
+
+    fig, axes = plt.subplots(2, 1, figsize=(8, 5), sharex=True)
+    for ax, i, name in ((axes[0], 1, "pitch"), (axes[1], 0, "roll")):
+        for a, b in flight_spans(d0["t"], d0["support"]):
+            ax.axvspan(a, b, color="0.85", lw=0)
+        ax.axhline(0.0, color="0.4", lw=0.8, ls=":", label="planned (held)")
+        for method in METHODS:
+            col, ls = METHOD_STYLE.get(method, ("C1", "-"))
+            ax.plot(t, np.degrees(curves[method][:, i]), color=col, ls=ls, label=f"{method} (MJX)")
+        ax.set_ylabel(f"base {name} [deg]")
+    axes[0].legend(fontsize=8, loc="upper left")
+    axes[1].set_xlabel("t [s] (grey: flight)")
+    axes[0].set_title(f"{Path(args.gait).name}: the base's attitude off the plan's, MJX (Fig. 10)")
+    paths = _save(fig, out, "base_pitch")
+    print("wrote", out / "summary.json", *paths)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
