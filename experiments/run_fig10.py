@@ -12,7 +12,8 @@ base is the CAM the plan's legs make and no contact can absorb. Reported per
 method: the planned legs' CAM in flight (max |L| per axis over the 1 kHz
 flight samples), the planned joint velocity ratio, the plan's reason as the
 sweep would give it, and in MJX whether it stays up, its base pitch and roll
-peak to peak over the run (up to a fall), and its torque saturation.
+peak to peak over the run (up to a fall) and over the time both methods
+are up, and its torque saturation.
 
     python experiments/run_fig10.py --out results/fig10 [--gait configs/gaits/paper_run.yaml] [--set key=value]
 
@@ -93,7 +94,7 @@ def main(argv=None) -> int:
 
     t = np.arange(n) * args.dt
     t_end = float(d0["t"][-1])
-    plan_rpy = np.asarray(euler_of(quat_to_mat(refs[0].qpos[:, 3:7])))
+    plan_rpy = np.asarray(euler_of(jax.vmap(quat_to_mat)(refs[0].qpos[:, 3:7])))
     curves = {}
     for k, method in enumerate(METHODS):
         rpy = np.asarray(logs[k].base_rpy)
@@ -111,6 +112,17 @@ def main(argv=None) -> int:
         print(f"{method}: MJX {'fell at %.2f s' % met['mjx_t_fall'] if met['mjx_fell'] else 'stays up'}; base pitch "
               f"{np.degrees(s['mjx_pitch_peak_to_peak']):.1f} deg, roll {np.degrees(s['mjx_roll_peak_to_peak']):.1f} deg "
               f"peak to peak; torque saturated {100 * met['mjx_torque_sat_share']:.0f} % of the steps")
+    # both up: the window where the methods compare before either falls
+    t_up = min(s["mjx_t_fall"] if s["mjx_fell"] else t_end for s in summary["methods"].values())
+    summary["t_both_up"] = t_up
+    up = t < t_up
+    for method in METHODS:
+        s = summary["methods"][method]
+        s["mjx_pitch_peak_to_peak_both_up"] = peak_to_peak(curves[method][up, 1])
+        s["mjx_roll_peak_to_peak_both_up"] = peak_to_peak(curves[method][up, 0])
+    print(f"while both are up (t < {t_up:.2f} s): base pitch peak to peak "
+          + ", ".join(f"{m} {np.degrees(summary['methods'][m]['mjx_pitch_peak_to_peak_both_up']):.1f} deg"
+                      for m in METHODS))
     (out / "summary.json").write_text(json.dumps(summary, indent=1))
 
     import matplotlib.pyplot as plt
