@@ -26,6 +26,7 @@ def validated(straight, tmp_path_factory):
     return cfg, out, before, code
 
 
+@pytest.mark.slow  # the longest default case (265 s of one worker: a replan and an MJX compile); test_rollout's stay
 def test_validate_writes_the_mjx_columns_and_summary(validated):
     cfg, out, before, code = validated
     assert code == 0
