@@ -380,8 +380,8 @@ def waypoint_and_midpoint_dynamics(model: PlannerModel, p: gait.GaitParams, st: 
     swing windows' intervals (the swing QP's extra constraint samples, CoM
     from the closed form), all in one time-ordered scan of warm-started IK
     solves; a midpoint two windows share (a run's flight) is solved once.
-    Returns (at the n_w waypoints, per step at its window's midpoints,
-    (n_steps, n_p - 1), :class:`SwingWindows`)."""
+    Returns (at the n_w waypoints, per step at its window's midpoints
+    (n_steps, n_p - 1), padded as :class:`SwingWindows` pads)."""
     return split_samples(st, dynamics_along(model, p, st, W, *dynamics_samples(st, plan), model.q_nominal,
                                             alive=alive))
 
