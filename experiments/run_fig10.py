@@ -109,9 +109,10 @@ def main(argv=None) -> int:
             mjx_missed=mjx_validate.mjx_missed(met),
         )
         s = summary["methods"][method]
-        print(f"{method}: MJX {'fell at %.2f s' % met['mjx_t_fall'] if met['mjx_fell'] else 'stays up'}; base pitch "
-              f"{np.degrees(s['mjx_pitch_peak_to_peak']):.1f} deg, roll {np.degrees(s['mjx_roll_peak_to_peak']):.1f} deg "
-              f"peak to peak; torque saturated {100 * met['mjx_torque_sat_share']:.0f} % of the steps")
+        fate = f"fell at {met['mjx_t_fall']:.2f} s" if met["mjx_fell"] else "stays up"
+        print(f"{method}: MJX {fate}; base pitch {np.degrees(s['mjx_pitch_peak_to_peak']):.1f} deg, roll "
+              f"{np.degrees(s['mjx_roll_peak_to_peak']):.1f} deg peak to peak; torque saturated "
+              f"{100 * met['mjx_torque_sat_share']:.0f} % of the steps")
     # both up: the window where the methods compare before either falls
     t_up = min(s["mjx_t_fall"] if s["mjx_fell"] else t_end for s in summary["methods"].values())
     summary["t_both_up"] = t_up

@@ -217,8 +217,8 @@ def stance_force_shapes(st: GaitStructure) -> tuple[np.ndarray, np.ndarray]:
 
 def _mid_stance(st: GaitStructure) -> np.ndarray:
     """(n_steps, 2) waypoint indices around each stance's middle (equal for an even n_ss)."""
-    starts = np.cumsum([0] + [st.intervals(kind) for kind, _ in st.phases])
-    ss = [int(starts[i]) for i, (kind, _) in enumerate(st.phases) if kind == "ss"]
+    start = G.phase_starts(st)
+    ss = [start["ss", k] for k in range(1, st.n_steps + 1)]
     return np.array([[i0 + st.n_ss // 2, i0 + (st.n_ss + 1) // 2] for i0 in ss])
 
 

@@ -182,7 +182,7 @@ def contact_wrenches(support, com, force, cam_rate, cop, sole_centre, sole_yaw, 
     alpha = right_share(cop[:2], sole_centre[:, :2], sole_yaw, half)
     alpha = jnp.where(support == gait.SUPPORT_LEFT, 0.0, jnp.where(support == gait.SUPPORT_RIGHT, 1.0, alpha))
     share = jnp.stack([1.0 - alpha, alpha])
-    free = (support == gait.SUPPORT_FLIGHT) | (jnp.linalg.norm(force) <= gait.NO_FORCE)  # no sole carries no force
+    free = (support == gait.SUPPORT_FLIGHT) | gait.no_contact_force(force)  # no sole carries no force
     share = jnp.where(free, 0.0, share)
     d = cop - (share[0] * sole_centre[0] + share[1] * sole_centre[1])
     d = jnp.where(free, 0.0, d)

@@ -63,6 +63,11 @@ round-off, ~1e-10 N): no sole carries it and it has no CoP. A larger force
 with f_z <= 0 is a sole that would pull."""
 
 
+def no_contact_force(f):
+    """(...,) whether the planned contact force f (..., 3) is none (``NO_FORCE``)."""
+    return jnp.linalg.norm(f, axis=-1) <= NO_FORCE
+
+
 @dataclasses.dataclass(frozen=True)
 class GaitStructure:
     """Static structure of a gait: counts only (a change recompiles)."""
@@ -311,6 +316,15 @@ def phase_table(p: GaitParams, st: GaitStructure) -> list[Phase]:
     for kind, k in st.phases:
         out.append(Phase(kind, k, t, dur[kind], st.intervals(kind)))
         t = t + dur[kind]
+    return out
+
+
+def phase_starts(st: GaitStructure) -> dict[tuple[str, int], int]:
+    """Static index of each phase's first waypoint, by (kind, step index)."""
+    out, i = {}, 0
+    for kind, k in st.phases:
+        out[kind, k] = i
+        i += st.intervals(kind)
     return out
 
 

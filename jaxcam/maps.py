@@ -78,7 +78,9 @@ def plot_sweep(folder: str | Path) -> list[Path]:
     summary = json.loads((folder / "summary.json").read_text())
     methods = list(summary["config"]["methods"])
     best = summary["max_feasible_speed"]
-    running = any(r.get("t_flight", 0.0) > 0.0 for r in rows)  # a run's map (its flight time in the table)
+    # a run's map: its step period t_ss + t_flight exceeds t_ss + t_ds (t_flight is a column only where varied)
+    running = any(r["step_duration"] > r["t_ss"] + r["t_ds"] + 1e-9 for r in rows)
+    period = {(r["gait_index"], r["method"]): r["step_duration"] for r in rows}
     L_all = np.array([r["step_length"] for r in rows])
     T_all = np.array([r["step_duration"] for r in rows])
     dx, dy = _spacing(L_all), _spacing(T_all)
@@ -124,8 +126,7 @@ def plot_sweep(folder: str | Path) -> list[Path]:
             ax.plot(fx, fy, color=col, ls=ls, lw=2, label=f"{m} frontier", zorder=3)
         g = (summary.get("max_feasible_gait") or {}).get(m)
         if g:
-            T = g["t_ss"] + g["t_ds"] + g.get("t_flight", 0.0)
-            ax.plot(g["step_length"], T, "o", color=col, zorder=4)
+            ax.plot(g["step_length"], period[g["gait_index"], m], "o", color=col, zorder=4)
     ax.set_title("frontiers (grey: iso-speed lines, m/s)")
     present = [k for k in REASONS if any(r["reason"] == k for r in rows)]
     handles = [Patch(color=REASON_COLOURS[k], label=k.replace("_", " ")) for k in present]

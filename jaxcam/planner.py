@@ -418,7 +418,7 @@ def cop_on_contact_plane(x, f, cam_rate, z0, unloaded) -> jax.Array:
     A sample with no contact force (|f| below ``gait.NO_FORCE``: a run's
     flight, take-off and touch-down) has no CoP; it gets ``unloaded`` (N, 3),
     the desired CoP, so that it reads as no error."""
-    none = jnp.linalg.norm(f, axis=1) <= gait.NO_FORCE
+    none = gait.no_contact_force(f)
     f_safe = f.at[:, 2].set(jnp.where(none, 1.0, f[:, 2]))
     cop_xy = jax.vmap(dcm.cop_from_wrench)(x.at[:, 2].add(-z0), f_safe, cam_rate)
     return jnp.where(none[:, None], unloaded, jnp.concatenate([cop_xy, z0[:, None]], axis=1))
@@ -484,10 +484,7 @@ def swing_windows(st: gait.GaitStructure) -> SwingWindows:
     layout of :func:`swing_schedule`: in a walk single support k; in a run
     the flight before stance k (k > 1), stance k and the flight after it
     (k < n). A walk's windows are all n_ss + 1 waypoints, with no padding."""
-    start, i = {}, 0
-    for kind, k in st.phases:
-        start[kind, k] = i
-        i += st.intervals(kind)
+    start = gait.phase_starts(st)
     spans = []
     for k in range(1, st.n_steps + 1):
         a, b = start["ss", k], start["ss", k] + st.n_ss

@@ -617,8 +617,8 @@ def chunk_executables(cfg: SweepConfig, inputs, method: str) -> tuple[dict, floa
 STATE_FIELDS = ("delta_e_xy", "W", "qp_x", "qp_z", "qp_y")
 """What a state file (``part_*.npz`` beside each refined part) keeps of each gait's
 final :class:`PlanStart` (relative form): the offsets, the swing and the QP iterates."""
-REUSABLE = {"feasible", "sole_below_floor", "joint_velocity_limit", "joint_acceleration_limit", "joint_torque_limit", "contact_force",
-            "cop_outside_sole"}
+REUSABLE = {"feasible", "sole_below_floor", "joint_velocity_limit", "joint_acceleration_limit", "joint_torque_limit",
+            "contact_force", "cop_outside_sole"}
 """Reasons whose plans are converged fixed points (a start for a neighbour): the
 plan is there, it is only the robot that cannot execute it."""
 

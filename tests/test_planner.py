@@ -514,7 +514,8 @@ def test_swing_windows_hold_each_swing_from_lift_off_to_touch_down(mode):
         single = np.isin(gait.support_of_segments(st), [gait.SUPPORT_LEFT, gait.SUPPORT_RIGHT])
         np.testing.assert_array_equal(win.intervals, np.flatnonzero(single))
     else:
-        assert win.weight.sum(1).tolist() == [st.n_ss + st.n_fl + 1] + [n_p] * (st.n_steps - 2) + [st.n_ss + st.n_fl + 1]
+        ends = st.n_ss + st.n_fl + 1
+        assert win.weight.sum(1).tolist() == [ends] + [n_p] * (st.n_steps - 2) + [ends]
 
 
 def test_a_padded_swing_window_is_the_same_qp():

@@ -69,7 +69,8 @@ def test_sole_clearance_is_the_lowest_corner_over_each_swing_above_its_floor():
     rpy = rng.uniform(-0.4, 0.4, size=(N, 2, 3))
     rot = np.asarray(jnp.vectorize(euler_rotation, signature="(3)->(3,3)")(jnp.asarray(rpy)))
     half = np.array([[0.11, 0.07], [0.10, 0.065]])
-    got = validate.sole_clearance(SimpleNamespace(sole_half=jnp.asarray(half)), p, st, SimpleNamespace(t=jnp.asarray(t)),
+    got = validate.sole_clearance(SimpleNamespace(sole_half=jnp.asarray(half)), p, st,
+                                  SimpleNamespace(t=jnp.asarray(t)),
                                   SimpleNamespace(sole_pos=jnp.asarray(pos), sole_rot=jnp.asarray(rot)))
     lift, dur, right = (np.asarray(a) for a in planner.swing_phases(p, st))
     F = np.asarray(gait.footsteps(p, st).pos)
