@@ -5,17 +5,21 @@ and roll over a run, the 3D-DCM baseline against the CAM-aware planner
 Each method plans the run (`jaxcam.pipeline.run_plan`, the 1 kHz dense
 check; plan_<method>.npz as `jaxcam plan` writes it), and both plans are
 rolled out in MJX in one batch with the tracking controller of
-`jaxcam.rollout` (`jaxcam validate`'s). The planner prescribes the base's
-orientation (yaw only; the upper body is held at its nominal posture, issue
-21's build 2 is not built), so the planned pitch is flat, and what moves the
-base is the CAM the plan's legs make and no contact can absorb. Reported per
-method: the planned legs' CAM in flight (max |L| per axis over the 1 kHz
-flight samples), the planned joint velocity ratio, the plan's reason as the
-sweep would give it, and in MJX whether it stays up, its base pitch and roll
-peak to peak over the run (up to a fall) and over the time both methods
-are up, and its torque saturation.
+`jaxcam.rollout` (`jaxcam validate`'s). By default the plan's upper body
+holds the momentum (`--upper-body momentum`, `jaxcam.upper_body`): the
+whole-body CAM follows line 22's reference in stance and is constant in
+flight, so what the legs swing in flight the arms, the torso and the base
+swing back, and the base's planned pitch is the paper's Fig. 10 quantity.
+With `--upper-body fixed` the base is held (yaw only) and only MJX moves it.
+Reported per method: the legs' CAM in flight (max |L| per axis over the
+flight waypoints of Algorithm 1's motion, the upper body held), the
+whole-body CAM in flight, the planned base pitch and roll peak to peak,
+the planned joint velocity ratios, and in MJX whether it stays up, its base
+attitude off the plan's peak to peak over the run (up to a fall) and over
+the time both methods are up, and its torque saturation.
 
     python experiments/run_fig10.py --out results/fig10 [--gait configs/gaits/paper_run.yaml] [--set key=value]
+                                    [--upper-body momentum|fixed]
 
 writes summary.json, base_pitch.png / .svg and the two plan files into --out.
 """
@@ -56,6 +60,7 @@ def main(argv=None) -> int:
     ap.add_argument("--max-iter", type=int, default=30)
     ap.add_argument("--dt", type=float, default=0.002, help="MJX physics step (s)")
     ap.add_argument("--out", default="results/fig10")
+    ap.add_argument("--upper-body", default="momentum", choices=("fixed", "momentum"))
     args = ap.parse_args(argv)
     jax.config.update("jax_enable_x64", True)
     out = Path(args.out)
@@ -65,22 +70,31 @@ def main(argv=None) -> int:
 
     plans, summary = {}, {"gait": args.gait, "sets": args.set, "methods": {}}
     for method in METHODS:
-        res = pipeline.run_plan(robot, st, p, method=method, max_iter=args.max_iter)
+        res = pipeline.run_plan(robot, st, p, method=method, max_iter=args.max_iter, upper_body=args.upper_body)
         path = pipeline.save_plan_npz(out / f"plan_{method}.npz", robot, res)
         plans[method] = dict(np.load(path))
         d = plans[method]
         fl = d["support"] == gait.SUPPORT_FLIGHT
+        fl_w = np.asarray(gait.support_of_segments(st)) == gait.SUPPORT_FLIGHT  # the waypoints starting a flight
+        rpy = np.asarray(euler_of(jax.vmap(quat_to_mat)(d["qpos"][:, 3:7])))
         m = res.metrics
         summary["methods"][method] = {
             "converged": m["converged"], "iterations": m["iterations"], "qp_status": m["qp_status"],
             "qdot_ratio_max": m["qdot_ratio_max"], "qddot_ratio_max": m["qddot_ratio_max"],
             "torque_ratio_max": m["torque_ratio_max"], "cop_margin_min": m["cop_margin_min"],
             "sole_clearance_min": m["sole_clearance_min"],
-            "cam_flight_max_abs": np.abs(d["cam_multibody"][fl]).max(axis=0).tolist(),  # kg m^2/s, x y z
+            # kg m^2/s, x y z: the legs' (Algorithm 1's motion) and the whole body's (the dense motion)
+            "legs_cam_flight_max_abs": np.abs(np.asarray(res.cam_plan.dyn.cam)[:-1][fl_w]).max(axis=0).tolist(),
+            "cam_flight_max_abs": np.abs(d["cam_multibody"][fl]).max(axis=0).tolist(),
             "cam_rate_flight_max_abs": np.abs(d["cam_rate_multibody"][fl]).max(axis=0).tolist(),
+            "plan_pitch_peak_to_peak": peak_to_peak(rpy[:, 1]), "plan_roll_peak_to_peak": peak_to_peak(rpy[:, 0]),
+            "upper_body": args.upper_body,
         }
+        s = summary["methods"][method]
         print(f"{method}: planned, {m['iterations']} iterations (converged {m['converged']}), "
-              f"legs' CAM in flight max |L| {np.round(summary['methods'][method]['cam_flight_max_abs'], 2)}")
+              f"legs' CAM in flight max |L| {np.round(s['legs_cam_flight_max_abs'], 2)}, planned base pitch "
+              f"{np.degrees(s['plan_pitch_peak_to_peak']):.2f} deg, roll {np.degrees(s['plan_roll_peak_to_peak']):.2f}"
+              f" deg peak to peak ({args.upper_body} upper body)")
 
     import mujoco
 
@@ -94,9 +108,10 @@ def main(argv=None) -> int:
 
     t = np.arange(n) * args.dt
     t_end = float(d0["t"][-1])
-    plan_rpy = np.asarray(euler_of(jax.vmap(quat_to_mat)(refs[0].qpos[:, 3:7])))
-    curves = {}
+    curves, planned = {}, {}
     for k, method in enumerate(METHODS):
+        plan_rpy = np.asarray(euler_of(jax.vmap(quat_to_mat)(refs[k].qpos[:, 3:7])))
+        planned[method] = np.where((t <= t_end)[:, None], plan_rpy, np.nan)
         rpy = np.asarray(logs[k].base_rpy)
         met = mets[k]
         alive = (t <= t_end) & (t < (met["mjx_t_fall"] if met["mjx_fell"] else np.inf))
@@ -135,14 +150,16 @@ def main(argv=None) -> int:
     for ax, i, name in ((axes[0], 1, "pitch"), (axes[1], 0, "roll")):
         for a, b in flight_spans(d0["t"], d0["support"]):
             ax.axvspan(a, b, color="0.85", lw=0)
-        ax.axhline(0.0, color="0.4", lw=0.8, ls=":", label="planned (held)")
         for method in METHODS:
-            col, ls = METHOD_STYLE.get(method, ("C1", "-"))
-            ax.plot(t, np.degrees(curves[method][:, i]), color=col, ls=ls, label=f"{method} (MJX)")
+            col, _ = METHOD_STYLE.get(method, ("C1", "-"))
+            base = planned[method][:, i] - planned[method][0, i]
+            ax.plot(t, np.degrees(base), color=col, lw=1.8, label=f"{method}, planned")
+            ax.plot(t, np.degrees(base + curves[method][:, i]), color=col, lw=0.8, ls=":", label=f"{method}, MJX")
         ax.set_ylabel(f"base {name} [deg]")
-    axes[0].legend(fontsize=8, loc="upper left")
+    axes[0].legend(fontsize=8, loc="upper left", ncol=2)
     axes[1].set_xlabel("t [s] (grey: flight)")
-    axes[0].set_title(f"{Path(args.gait).name}: the base's attitude off the plan's, MJX (Fig. 10)")
+    axes[0].set_title(f"{Path(args.gait).name}: the base's attitude, planned ({args.upper_body} upper body) "
+                      "and MJX (Fig. 10)", fontsize=9)
     paths = _save(fig, out, "base_pitch")
     print("wrote", out / "summary.json", *paths)
     return 0

@@ -117,7 +117,8 @@ def _cmd_plan(args) -> int:
     if loaded is None:
         return 2
     robot, st, params = loaded
-    out = run_plan(robot, st, params, method=args.method, max_iter=args.max_iter, midpoints=not args.waypoints_only)
+    out = run_plan(robot, st, params, method=args.method, max_iter=args.max_iter, midpoints=not args.waypoints_only,
+                   upper_body=args.upper_body)
     extra = per_iteration_cop(robot, st, params, out) if args.plot else None  # Figs. 3 and 4 per iteration
     path = save_plan_npz(args.out, robot, out, extra)
     if args.plot:
@@ -385,6 +386,9 @@ def build_parser() -> argparse.ArgumentParser:
     pl.add_argument("--out", default="results/plan.npz", help="plan.npz path")
     pl.add_argument("--plot", metavar="DIR", help="write the plan's figures into DIR")
     pl.add_argument("--json", action="store_true", help="print the metrics as one JSON object")
+    pl.add_argument("--upper-body", default="fixed", choices=("fixed", "momentum"),
+                    help="the 1 kHz motion's base orientation and free joints: fixed as Section III, or moved so "
+                         "that the whole-body CAM follows line 22's reference and stays constant in flight")
     pl.set_defaults(func=_cmd_plan)
     b = sub.add_parser("bench", help="plans/s of Algorithm 1 (compile apart, stage breakdown)")
     _planner_arguments(b, "configs/gaits/paper_timing_case.yaml", 2, "Algorithm 1 iterations (run exactly)")

@@ -267,7 +267,7 @@ def validate_sweep(folder: str | Path, n: int = 16, methods: tuple[str, ...] | N
     feasible = {(r["gait_index"], r["method"]): bool(r["feasible"]) for r in rows}
 
     robot = load_robot(cfg.robot)
-    model = planner.planner_model(robot, structured=False)  # batches of ~16: latency-bound
+    model = planner.planner_model(robot, structured=False, upper_body=cfg.upper_body)  # batches of ~16: latency-bound
     rm = rollout.rollout_model(robot.mj_model, robot.leg_dof_idx, dt=dt)
     st, _, gcfg = gait.load_gait(cfg.gait)
     base = dict(gcfg.get("params", {}) or {})

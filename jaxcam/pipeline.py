@@ -50,8 +50,9 @@ def hermite_cam(t_w, L, Ld, tq):
 
 def per_iteration_cop(robot, st, p, out: "PlanOutput", rate_hz: float = 1000.0) -> dict:
     """Fig. 3 and 4 per iteration: the offsets and the dense multi-body CoP error of
-    iteration 0 (the baseline) to the last, each validated at 1 kHz (vmapped)."""
-    model = planner.planner_model(robot, structured=False)  # one plan at a time: latency
+    iteration 0 (the baseline) to the last, each validated at 1 kHz (vmapped),
+    with the upper body ``out``'s motion had."""
+    model = planner.planner_model(robot, structured=False, upper_body=out.metrics.get("upper_body", "fixed"))
     cp = out.cam_plan
     n = int(cp.iterations)
     times = jnp.asarray(dcm.dense_times(p, st, rate_hz))
@@ -75,8 +76,10 @@ def per_iteration_cop(robot, st, p, out: "PlanOutput", rate_hz: float = 1000.0) 
 
 def run_plan(robot, st: gait.GaitStructure, p: gait.GaitParams, method: str = "cam", max_iter: int = 5,
              settings: planner.PlannerSettings | None = None, rate_hz: float = 1000.0,
-             midpoints: bool = True) -> PlanOutput:
-    model = planner.planner_model(robot, structured=False)  # one plan at a time: latency
+             midpoints: bool = True, upper_body: str = "fixed") -> PlanOutput:
+    """Algorithm 1 on one gait with its limits held at every 1 kHz sample, the
+    dense motion (its upper body :data:`jaxcam.planner.UPPER_BODY`), the metrics."""
+    model = planner.planner_model(robot, structured=False, upper_body=upper_body)  # one plan at a time: latency
     half = sole_half_sizes(robot)
     times = jnp.asarray(dcm.dense_times(p, st, rate_hz))
     s = planner.PlannerSettings() if settings is None else settings
@@ -97,6 +100,7 @@ def run_plan(robot, st: gait.GaitStructure, p: gait.GaitParams, method: str = "c
     metrics = {k: np.asarray(v).tolist() for k, v in metrics.items()}
     metrics.update(
         iterations=int(cp.iterations), converged=bool(cp.converged), method=method, midpoints=midpoints,
+        upper_body=upper_body,
         qp_status=np.asarray(cp.qp_status).tolist(), plan_seconds=t2 - t1, compile_seconds=t1 - t0,
     )
     W_default = np.asarray(planner.default_swing_waypoints(p, st))

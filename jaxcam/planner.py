@@ -21,7 +21,7 @@ CoM (3), base angular (3), left sole linear (3) and angular (3), right sole
 from __future__ import annotations
 
 import functools
-from typing import NamedTuple
+from typing import TYPE_CHECKING, NamedTuple
 
 import jax
 import jax.numpy as jnp
@@ -35,6 +35,9 @@ from jaxcam.solvers import ADMMSettings, QPSolution, Status, ik, implicit
 from jaxcam.solvers.block_inverse import BlockPattern, block_inverse
 from jaxcam.solvers.fixed_point import FixedPointIteration
 from jaxcam.reduced import reduced_model
+
+if TYPE_CHECKING:  # jaxcam.upper_body imports this module
+    from jaxcam import upper_body
 
 
 class PlannerModel(NamedTuple):
@@ -64,6 +67,8 @@ class PlannerModel(NamedTuple):
     sole_half: jax.Array  # (2, 2) half length and width of each sole (left, right)
     mu: jax.Array  # Coulomb friction coefficient, soles on the floor
     blocks: BlockPattern | None = None  # static: the block structure of J (its inverse by a Schur complement)
+    # static: the dense motion's upper body (jaxcam.upper_body); None holds it (Section III)
+    upper: "upper_body.UpperBody | None" = None
 
     def full_qpos(self, q):
         """(..., nq_r) -> (..., nq), q_f at nominal."""
@@ -80,7 +85,15 @@ class PlannerModel(NamedTuple):
         return self.dof_full_idx[self.leg_dofs]
 
 
-def planner_model(robot, structured: bool = True) -> PlannerModel:
+UPPER_BODY = ("fixed", "momentum")
+"""How the dense whole-body motion moves the base orientation and the free
+joints q_f: ``fixed`` as Section III (base roll and pitch held, q_f at the
+nominal posture), ``momentum`` by resolved momentum control on the CAM
+(:mod:`jaxcam.upper_body`)."""
+
+
+def planner_model(robot, structured: bool = True, upper_body: str = "fixed",
+                  upper_settings: "upper_body.UpperBodySettings | None" = None) -> PlannerModel:
     """The planner's model of ``robot`` (a full :class:`jaxcam.Robot`): q_f locked.
 
     ``structured``: solve with the task Jacobian's block structure (Powell's
@@ -92,9 +105,29 @@ def planner_model(robot, structured: bool = True) -> PlannerModel:
     (batch 1: 46 to 52 plans/s against 29 to 30: fewer, larger operations;
     the sweep's chunks of 16 also: 1.67 gaits/s against 1.49, and half the
     compile time).
-    Both solve to the IK tolerance; plans agree to ~1e-9."""
+    Both solve to the IK tolerance; plans agree to ~1e-9.
+
+    ``upper_body`` (:data:`UPPER_BODY`): ``momentum`` attaches the full
+    model (q_f free) on which the dense motion moves the upper body
+    (:attr:`PlannerModel.upper`) with ``upper_settings`` (checked; default
+    :class:`jaxcam.upper_body.UpperBodySettings`); Algorithm 1 plans on the
+    reduced model either way."""
+    if upper_body not in UPPER_BODY:
+        raise ValueError(f"upper_body {upper_body!r}: allowed {', '.join(UPPER_BODY)}")
     red = reduced_model(robot)
-    r = red.robot
+    model = _model_of(robot, red.robot, red.qpos_idx, red.dof_idx, structured)
+    if upper_body == "momentum":
+        from jaxcam import upper_body as ub
+
+        full = _model_of(robot, robot, np.arange(robot.nq), np.arange(robot.nv), structured)
+        settings = ub.check_settings(ub.UpperBodySettings() if upper_settings is None else upper_settings)
+        model = model._replace(upper=ub.UpperBody(full, settings))
+    return model
+
+
+def _model_of(robot, r, qpos_idx, dof_idx, structured: bool) -> PlannerModel:
+    """The :class:`PlannerModel` of ``r`` (``robot`` itself, or its reduced
+    model), its arrays put into ``robot``'s layout by ``qpos_idx``, ``dof_idx``."""
     spec = ik.task_spec(r)
     q0 = jnp.asarray(r.q_nominal)
     # jitted: run op by op, the kinematics compiled ~165 one-op programs (5 s in every process)
@@ -104,7 +137,7 @@ def planner_model(robot, structured: bool = True) -> PlannerModel:
         tree=r.kin, spec=spec, q_nominal=q0, sole_rot0=fr.site_xmat[np.asarray(spec.sole_sites)],
         base_rot0=fr.xmat[spec.base_body], mass=jnp.asarray(r.mass), leg_dofs=legs,
         qd_max=jnp.asarray(r.qvel_max[legs]), qdd_max=jnp.asarray(r.qacc_max[legs]),
-        qpos_full_idx=red.qpos_idx, dof_full_idx=red.dof_idx, q_full_nominal=jnp.asarray(robot.q_nominal), nv_full=robot.nv,
+        qpos_full_idx=qpos_idx, dof_full_idx=dof_idx, q_full_nominal=jnp.asarray(robot.q_nominal), nv_full=robot.nv,
         full_tree=robot.kin, tau_max=jnp.asarray(robot.effort_max),
         sole_sites_full=tuple(robot.site_id(f.site) for f in robot.feet),
         sole_half=jnp.asarray([f.half_size for f in robot.feet]), mu=jnp.asarray(robot.friction),

@@ -88,6 +88,18 @@ def so3_log(R: jnp.ndarray) -> jnp.ndarray:
     return factor * w
 
 
+def so3_exp(phi: jnp.ndarray) -> jnp.ndarray:
+    """exp(phi^): the rotation by the rotation vector phi (3,), the inverse of
+    :func:`so3_log` (Rodrigues; series near the identity, so smooth at phi = 0)."""
+    theta2 = jnp.dot(phi, phi)
+    small = theta2 < 1e-8
+    t = jnp.sqrt(jnp.where(small, 1.0, theta2))
+    a = jnp.where(small, 1.0 - theta2 / 6.0, jnp.sin(t) / t)
+    b = jnp.where(small, 0.5 - theta2 / 24.0, (1.0 - jnp.cos(t)) / jnp.where(small, 1.0, theta2))
+    K = skew(phi)
+    return jnp.eye(3, dtype=phi.dtype) + a * K + b * (K @ K)
+
+
 def so3_left_jacobian_inv(phi: jnp.ndarray) -> jnp.ndarray:
     """J_l(phi)^-1: d log(exp(w^) R) / dw at log(R) = phi.
 

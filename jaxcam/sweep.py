@@ -84,7 +84,7 @@ and torque limits and its friction coefficient, and the share of the joint limit
 the swing QP is given at its samples (``limit_backoff``, default 0.98); all traced:
 no recompile."""
 SWEEP_KEYS = {"gait", "robot", "methods", "max_iter", "chunk", "per_interval", "cop_margin", "limits", "grid",
-              "points", "tol", "refine"}
+              "points", "tol", "refine", "upper_body"}
 REFINE_KEYS = {"stride", "continuation"}
 """``refine:`` of a sweep YAML (:mod:`jaxcam.refine`): ``stride``, the coarse
 lattice's spacing in grid points, a power of two; ``continuation`` (default
@@ -119,6 +119,7 @@ class SweepConfig:
     grid_shape: tuple[int, ...] | None = None  # points per grid axis, in the YAML's order (None: a points list)
     refine_stride: int | None = None  # frontier refinement (None: every gait planned)
     continuation: bool = True  # refined: start from a planned neighbour's converged state
+    upper_body: str = "fixed"  # the dense motion's upper body (jaxcam.planner.UPPER_BODY)
 
     def grid_point(self, g: int) -> tuple[int, int]:
         """Gait ``g``'s index pair on the two varying axes of a refined grid."""
@@ -284,12 +285,15 @@ def load_sweep(path: str | os.PathLike) -> SweepConfig:
                                    f"{'grid has ' + str(len(varying)) if grid_shape else 'sweep is a points list'})")
     rows = tuple(_resolve_row(r, base, st, f"grid[{i}]" if "grid" in cfg else f"points[{i}]")
                  for i, r in enumerate(raw_rows))
+    upper = cfg.get("upper_body", "fixed")
+    if upper not in planner.UPPER_BODY:
+        raise SweepConfigError(f"upper_body: {upper!r} (allowed {', '.join(planner.UPPER_BODY)})")
     return SweepConfig(
         path=str(path), gait=str(gp), robot=str(cfg.get("robot", "talos")), methods=methods,
         max_iter=integer("max_iter", 5, 1), chunk=integer("chunk", 32, 1), per_interval=integer("per_interval", 8, 1),
         cop_margin=number(cfg, "cop_margin", 0.0, 0.0), **scales,
         tol=number(cfg, "tol", 1e-5, 0.0), rows=rows, raw=cfg, grid_shape=grid_shape, refine_stride=refine_stride,
-        continuation=continuation,
+        continuation=continuation, upper_body=upper,
     )
 
 
@@ -425,13 +429,15 @@ def chunk_pieces(robot_name: str, st: gait.GaitStructure, method: str, cfg: Swee
     (the keys name the gait's structure, not its file)."""
     from jaxcam.robot import resolve_config_path
 
-    base = (robot_name, resolve_config_path(robot_name).read_text(), repr(st), cfg.max_iter, cfg.per_interval)
+    base = (robot_name, resolve_config_path(robot_name).read_text(), repr(st), cfg.max_iter, cfg.per_interval,
+            cfg.upper_body)
     keys = {name: base + (name,) if name in SHARED else base + (method, name) for name in PIECES}
     if keys["plan"] not in _COMPILED:
         from jaxcam.robot import load_robot
 
         robot = load_robot(robot_name)
-        model = planner.planner_model(robot, structured=False)  # chunks of ~16: latency-bound (README)
+        # chunks of ~16: latency-bound (README)
+        model = planner.planner_model(robot, structured=False, upper_body=cfg.upper_body)
         half = sole_half_sizes(robot)
         vm = jax.vmap
 

@@ -3,7 +3,11 @@
 The planned task trajectory (CoM from the closed form, feet from the swing
 waypoints W, base and free joints) is tracked by IK at every sample of a
 dense grid (1 kHz by default), each solve warm-started from the previous
-sample. From q, q_dot, q_ddot: the CAM rate of the multi-body model
+sample. The base's orientation and the free joints are Section III's, or,
+where the model's ``upper`` is set (:func:`jaxcam.planner.planner_model`'s
+``upper_body="momentum"``), they move so that the upper body holds the
+momentum (:mod:`jaxcam.upper_body`, on the full model). From q, q_dot,
+q_ddot: the CAM rate of the multi-body model
 (A_l q_ddot + A_l_dot q_dot), and with the CoM acceleration the CoP of
 eq. (6) on the contact plane. The metrics of Section VI / Fig. 4:
 CoP error p_mb - p over single support (mean of |error| and max, x and y),
@@ -22,7 +26,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from jaxcam import dcm, dynamics, gait, kinematics as kin, planner
+from jaxcam import dcm, dynamics, gait, kinematics as kin, planner, upper_body
 from jaxcam.planner import CAMPlan, PlannerModel, cop_on_contact_plane, dynamics_along
 from jaxcam.rotations import rz
 from jaxcam.solvers import Status
@@ -88,9 +92,14 @@ def dense_motion_of(model: PlannerModel, p: gait.GaitParams, st: gait.GaitStruct
     """:func:`dense_motion` for any DCM plan and swing waypoints (one iteration's)."""
     c = dcm.evaluate(plan, times)
 
-    q, qd, qdd, cam, cam_rate, res, ok = dynamics_along(
-        model, p, st, W, c.x, c.xd, c.xdd, times, q0,
-        keep=lambda wd: (wd.q, wd.qd, wd.qdd, wd.cam, wd.cam_rate, wd.ik_residual, wd.ik_converged), alive=alive)
+    if model.upper is None:  # Section III's upper body: the reduced model
+        q, qd, qdd, cam, cam_rate, res, ok = dynamics_along(
+            model, p, st, W, c.x, c.xd, c.xdd, times, q0,
+            keep=lambda wd: (wd.q, wd.qd, wd.qdd, wd.cam, wd.cam_rate, wd.ik_residual, wd.ik_converged), alive=alive)
+        q, qd, qdd = model.full_qpos(q), model.full_qvel(qd), model.full_qvel(qdd)
+    else:  # the upper body holds the momentum: the full model, from the nominal posture
+        ms = upper_body.momentum_motion(model.upper.model, model.upper.settings, p, st, plan, W, times, alive)
+        q, qd, qdd, cam, cam_rate, res, ok = ms.q, ms.qd, ms.qdd, ms.cam, ms.cam_rate, ms.ik_residual, ms.ik_converged
     # a sample's support and its stance foothold from one segment index (a sample at a
     # phase boundary then has the sole its support names, whatever the rounding)
     seg = dcm.segment_index(plan.t, times)
@@ -100,8 +109,8 @@ def dense_motion_of(model: PlannerModel, p: gait.GaitParams, st: gait.GaitStruct
     z0 = cop_ref[:, 2]
     f = model.mass * (c.xdd + jnp.array([0.0, 0.0, gait.GRAVITY]))  # eq. (5): m (x_ddot - g)
     cop = cop_on_contact_plane(c.x, f, cam_rate, z0, cop_ref)
-    # the whole-body motion in the full model's MuJoCo layout (q_f at nominal)
-    return DenseMotion(times, model.full_qpos(q), model.full_qvel(qd), model.full_qvel(qdd), support, c.x, c.xdd, cop_ref, _interp(times, plan.t, plan.E), cop, cam,
+    # the whole-body motion in the full model's MuJoCo layout
+    return DenseMotion(times, q, qd, qdd, support, c.x, c.xdd, cop_ref, _interp(times, plan.t, plan.E), cop, cam,
                        cam_rate, res, ok, stance)
 
 

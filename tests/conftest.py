@@ -16,7 +16,8 @@ jax.config.update("jax_enable_x64", True)
 OWN_GROUP = {"test_vmap_equals_loop_and_forward_derivative_matches_finite_differences": "test_planner_vmap",
              "test_implicit_derivative_of_the_converged_cam_plan_matches_central_differences": "test_planner_implicit"}
 LONGEST_FIRST = ["test_validate_mjx", "test_planner_implicit", "test_planner", "test_rollout", "test_pipeline",
-                 "test_admm", "test_ik", "test_block_inverse", "test_dcm", "test_planner_vmap", "test_kinematics",
+                 "test_admm", "test_ik", "test_block_inverse", "test_dcm", "test_upper_body", "test_planner_vmap",
+                 "test_kinematics",
                  "test_operators", "test_cache", "test_sweep"]
 
 

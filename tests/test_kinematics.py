@@ -251,3 +251,32 @@ def test_euler_of_inverts_euler_rotation_and_rebuilds_the_matrix_at_the_singular
     for pitch in (np.pi / 2, -np.pi / 2):
         R = euler_rotation(jnp.array([0.3, pitch, -1.1]))
         np.testing.assert_allclose(euler_rotation(euler_of(R)), R, atol=1e-12)
+
+
+def test_so3_exp_is_mujocos_rotation_and_inverts_so3_log_near_the_identity_too():
+    """rotations.so3_exp(phi) is MuJoCo C's rotation by |phi| about phi / |phi|
+    (mju_axisAngle2Quat, mju_quat2Mat) to 1e-14, orthonormal, inverts
+    so3_log, and is smooth at phi = 0 (its series branch, angles down to
+    1e-12 rad): its derivative there is skew(dphi), checked against central
+    differences."""
+    from jax.test_util import check_grads
+
+    from jaxcam.rotations import skew, so3_exp, so3_log
+
+    rng = np.random.default_rng(11)
+    for scale in (2.5, 1e-3, 1e-5, 1e-12):
+        for _ in range(20):
+            phi = rng.normal(size=3)
+            phi *= scale * rng.uniform(0.2, 1.0) / np.linalg.norm(phi)
+            R = np.asarray(so3_exp(jnp.asarray(phi)))
+            quat, mat = np.zeros(4), np.zeros(9)
+            mujoco.mju_axisAngle2Quat(quat, phi / np.linalg.norm(phi), np.linalg.norm(phi))
+            mujoco.mju_quat2Mat(mat, quat)
+            np.testing.assert_allclose(R, mat.reshape(3, 3), atol=1e-14)
+            np.testing.assert_allclose(R @ R.T, np.eye(3), atol=1e-14)
+            np.testing.assert_allclose(so3_log(jnp.asarray(R)), phi, atol=1e-14, rtol=1e-12)
+    d = jnp.array([0.3, -0.2, 0.5])
+    _, tangent = jax.jvp(so3_exp, (jnp.zeros(3),), (d,))
+    np.testing.assert_allclose(tangent, skew(d), atol=1e-15)
+    check_grads(so3_exp, (jnp.array([0.4, -0.7, 0.2]),), order=2, modes=("fwd", "rev"))
+    check_grads(so3_exp, (jnp.array([1e-5, 2e-5, -1e-5]),), order=1, modes=("fwd", "rev"))

@@ -155,6 +155,7 @@ def test_cli_sweep_prints_the_summary(straight, capsys):
     ({"points": [{"stride": 0.2}]}, "stride: not a gait parameter"),
     ({"grid": {"step_length": [0.1]}}, "give exactly one"),
     ({"methods": ["fast"]}, "methods: 'fast'"),
+    ({"upper_body": "arms"}, r"upper_body: 'arms' \(allowed fixed, momentum\)"),
     ({"chunk": 0}, "chunk: 0 must be an integer >= 1"),
     ({"points": [{"step_duration": 0.9, "ds_share": 1.5}]}, "ds_share: 1.5 is outside"),
     ({"limits": {"tau_scale": -1}}, r"limits.tau_scale: -1.0 must be >= 1e-06"),

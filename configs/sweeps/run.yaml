@@ -11,6 +11,7 @@ tol: 1.0e-4          # m, |Delta E_k+1 - Delta E_k|_inf (line 21)
 chunk: 16
 per_interval: 8      # dense samples per waypoint interval (~1.7 ms in flight, ~1.9 ms in stance)
 cop_margin: 0.0
+upper_body: momentum # the dense check's upper body holds the momentum: constant CAM in flight (jaxcam.upper_body)
 grid:
   step_length: {start: 0.10, stop: 0.42, num: 17}   # m, 20 mm apart
   t_flight: {start: 0.02, stop: 0.10, num: 9}       # s, 10 ms apart
