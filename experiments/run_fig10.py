@@ -88,13 +88,18 @@ def main(argv=None) -> int:
             "cam_flight_max_abs": np.abs(d["cam_multibody"][fl]).max(axis=0).tolist(),
             "cam_rate_flight_max_abs": np.abs(d["cam_rate_multibody"][fl]).max(axis=0).tolist(),
             "plan_pitch_peak_to_peak": peak_to_peak(rpy[:, 1]), "plan_roll_peak_to_peak": peak_to_peak(rpy[:, 0]),
+            # the base's pitch at each touch-down less its pitch at the take-off (rad)
+            "plan_pitch_change_per_flight": [float(rpy[np.searchsorted(d["t"], b) - 1, 1]
+                                                   - rpy[np.searchsorted(d["t"], a), 1])
+                                             for a, b in flight_spans(d["t"], d["support"])],
             "upper_body": args.upper_body,
         }
         s = summary["methods"][method]
         print(f"{method}: planned, {m['iterations']} iterations (converged {m['converged']}), "
               f"legs' CAM in flight max |L| {np.round(s['legs_cam_flight_max_abs'], 2)}, planned base pitch "
               f"{np.degrees(s['plan_pitch_peak_to_peak']):.2f} deg, roll {np.degrees(s['plan_roll_peak_to_peak']):.2f}"
-              f" deg peak to peak ({args.upper_body} upper body)")
+              f" deg peak to peak ({args.upper_body} upper body), pitch change per flight "
+              f"{np.round(np.degrees(s['plan_pitch_change_per_flight']), 2)} deg")
 
     import mujoco
 

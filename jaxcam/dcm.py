@@ -308,6 +308,14 @@ def segment_index(t: jax.Array, tq: jax.Array) -> jax.Array:
     return jnp.clip(jnp.searchsorted(t, tq, side="right") - 1, 0, t.shape[0] - 2)
 
 
+def linear_between(T: jax.Array, Y: jax.Array, t: jax.Array) -> jax.Array:
+    """(N, ...) the waypoint values Y (n_w, ...) at times T, linear in between, at
+    the times t (N,): the desired CoP and the eCMP of a plan at dense samples."""
+    i = segment_index(T, t)
+    s = ((t - T[i]) / jnp.where(T[i + 1] > T[i], T[i + 1] - T[i], 1.0))[:, None]
+    return Y[i] + s * (Y[i + 1] - Y[i])
+
+
 class DenseCoM(NamedTuple):
     x: jax.Array  # (N, 3)
     xd: jax.Array

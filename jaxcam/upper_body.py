@@ -32,14 +32,19 @@ III's base orientation and posture) subject to the CAM:
   (no external moment; the CoM is ballistic by the 3D-DCM plan): what the
   legs swing, the arms, the torso and the base swing back;
 * in contact, x and y follow line 22's reference, the CAM l_fix that the
-  legs make with Section III's upper body (u_dot = its rates), as a
-  weighted task at the acceleration level, l_c_dot = l_fix_dot +
-  k (l_fix - l_c) with k = cam_gain f_z / (m g): after a touch-down the
-  flight's difference returns as fast as the stance's contact force f_z
-  (the planned CoM's) allows, not at all at the touch-down, where f_z is
-  zero; and the weight lets the PD turn the base back upright, which
-  needs momentum that the legs' reference does not hold (the stance's
-  feet supply it, and the dense CoP shows what it costs).
+  legs make with Section III's upper body (u_dot = its rates), plus the
+  momentum of the base turning back upright, l_goal = l_fix - (kp / kd)
+  B_b e_b (e_b the base's orientation error, B_b its columns of B): at the
+  acceleration level l_c_dot = l_fix_dot + k (l_goal - l_c) with
+  k = cam_gain f_z / (m g), so that after a touch-down the flight's
+  difference returns as fast as the stance's contact force f_z (the
+  planned CoM's) allows. The contact can supply only the moment that keeps
+  the CoP on the sole: the rate is bounded to put the CoP of eq. (6)
+  within ``cop_radius`` of the desired CoP (the planned one, as in the
+  dense check), so where f_z vanishes (take-off, touch-down) so does the
+  contact's rate, and the upper body holds what the legs' swing makes. It
+  is a weighted task on that CoP (``cop_weight``, per m^2: a rate task
+  weighted by 1 / f_z^2) beside the PD.
 """
 
 from __future__ import annotations
@@ -64,11 +69,17 @@ class UpperBodySettings(NamedTuple):
     kp: float = 100.0  # 1/s^2, u_ddot's pull back to Section III's base orientation and posture
     kd: float = 20.0  # 1/s, its damping (critical at kp)
     cam_gain: float = 20.0  # 1/s at f_z = m g, the return of the CAM to line 22's reference in contact
-    cam_weight: float = 0.1  # the x-y CAM-rate task's weight in contact per (N m)^2, against W per (rad/s^2)^2
+    cop_weight: float = 1e6  # 1/m^2, the x-y task's weight on its CoP error in contact, against W per (rad/s^2)^2
+    cop_radius: float = 0.03  # m, how far from the desired CoP the x-y CAM rate may put the CoP of eq. (6)
+
+
+FORCE_FLOOR = 0.01
+"""The CoP task's weight w / f_z^2 is capped at w / (FORCE_FLOOR m g)^2, where
+f_z vanishes (a touch-down sample): there its rate target is zero anyway."""
 
 
 SETTING_RANGES = {"base_weight": (0.0, np.inf), "kp": (0.0, np.inf), "kd": (0.0, np.inf), "cam_gain": (0.0, np.inf),
-                  "cam_weight": (0.0, np.inf)}
+                  "cop_weight": (0.0, np.inf), "cop_radius": (0.0, np.inf)}
 
 
 def check_settings(s: UpperBodySettings) -> UpperBodySettings:
@@ -118,6 +129,24 @@ def xy_only(L):
     return L.at[..., 2].set(0.0)
 
 
+def contact_rate(rate_xy, x, f, p_ref, radius):
+    """The x-y CAM rate nearest ``rate_xy`` that puts the CoP of eq. (6) within
+    ``radius`` of the desired CoP ``p_ref`` (3,), for the CoM x and the contact
+    force f (eq. 5) of the plan: the CoP moves by [-l_dot_y, l_dot_x] / f_z
+    with the rate (:func:`jaxcam.dcm.cop_from_wrench`), so the bound is a disc
+    of radius f_z radius about the rate that puts it on p_ref. Zero where f_z
+    is not positive (no contact can supply a moment)."""
+    fz = jnp.maximum(f[2], 0.0)
+    fz_safe = jnp.where(fz > 0.0, fz, 1.0)
+    xr = x.at[2].add(-p_ref[2])
+    p0 = dcm.cop_from_wrench(xr, f.at[2].set(fz_safe), jnp.zeros(3, x.dtype))  # the CoP with no CAM rate
+    d = p_ref[:2] - p0
+    on_p = fz * jnp.stack([d[1], -d[0]])  # the rate that puts the CoP on p_ref
+    off = rate_xy - on_p
+    n = jnp.sqrt(jnp.sum(off**2) + 1e-300)
+    return jnp.where(fz > 0.0, on_p + off * jnp.minimum(1.0, fz * radius / n), 0.0)
+
+
 class MomentumSample(NamedTuple):
     """One sample of :func:`momentum_motion`."""
 
@@ -139,6 +168,7 @@ def momentum_motion(um: planner.PlannerModel, s: UpperBodySettings, p: gait.Gait
     rest. ``alive`` as :func:`jaxcam.planner.dynamics_along`'s. Returns every
     sample's :class:`MomentumSample`, stacked."""
     c = dcm.evaluate(plan, times)
+    cop_ref = dcm.linear_between(plan.t, plan.P, times)  # the desired CoP (the dense check's)
     flight = jnp.asarray(gait.support_of_segments(st))[dcm.segment_index(plan.t, times)] == gait.SUPPORT_FLIGHT
     sc = planner.swing_schedule(p, st)
     rows = _upper_rows(um)
@@ -187,11 +217,15 @@ def momentum_motion(um: planner.PlannerModel, s: UpperBodySettings, p: gait.Gait
         Ld_0 = M @ (xdd0 - J_dot @ qd) + A_l_dot @ qd
         e = jnp.concatenate([so3_log(R_b @ tp.targets.base_rot.T), q_f - tp.targets.posture])
         udd_ref = udd_nom - s.kp * e - s.kd * (ud - ud_nom)
-        # the return of x, y to the reference as fast as the contact force allows (none at touch-down)
-        gain = s.cam_gain * jnp.maximum(c.xdd[i, 2] + gait.GRAVITY, 0.0) / gait.GRAVITY
-        Ld_xy = Ld_fix[:2] + gain * (L_fix[:2] - L[:2])
+        # x, y return to their goal as fast as the contact force allows (none at touch-down)
+        f = um.mass * (c.xdd[i] + jnp.array([0.0, 0.0, gait.GRAVITY]))  # eq. (5)
+        gain = s.cam_gain * jnp.maximum(f[2], 0.0) / (um.mass * gait.GRAVITY)
+        # the CAM goal: the legs' plus the base turning back upright at kp / kd
+        L_goal = L_fix[:2] - s.kp / jnp.maximum(s.kd, 1e-9) * (B[:2, :3] @ e[:3])
+        Ld_xy = contact_rate(Ld_fix[:2] + gain * (L_goal - L[:2]), c.x[i], f, cop_ref[i], s.cop_radius)
+        w_cop = s.cop_weight / jnp.maximum(f[2], FORCE_FLOOR * um.mass * gait.GRAVITY) ** 2
         udd = jnp.where(fl, nearest(B, -Ld_0, udd_ref, w_inv),
-                        nearest_weighted(B[2:], -Ld_0[2:], B[:2], Ld_xy - Ld_0[:2], s.cam_weight, udd_ref, w_inv))
+                        nearest_weighted(B[2:], -Ld_0[2:], B[:2], Ld_xy - Ld_0[:2], w_cop, udd_ref, w_inv))
         qdd = J_inv @ (xdd0.at[rows].set(udd) - J_dot @ qd)
         ok = ok if alive is None else ok & res.converged
         out = MomentumSample(res.q, qd, qdd, L, A_l @ qdd + A_l_dot @ qd, L_fix, res.residual_norm, res.converged)

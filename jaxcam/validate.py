@@ -50,12 +50,6 @@ class DenseMotion(NamedTuple):
     stance: jax.Array  # (N,) int: the stance foothold (footsteps' pos index) in single support, 0 elsewhere
 
 
-def _interp(t, T, Y):
-    i = dcm.segment_index(T, t)
-    s = ((t - T[i]) / jnp.where(T[i + 1] > T[i], T[i + 1] - T[i], 1.0))[:, None]
-    return Y[i] + s * (Y[i + 1] - Y[i])
-
-
 def interval_times(t_w: jax.Array, per_interval: int) -> jax.Array:
     """(n_intervals per_interval + 1,) times: each waypoint interval split into
     ``per_interval`` equal parts (a fixed count for any timing, so gaits of
@@ -105,13 +99,13 @@ def dense_motion_of(model: PlannerModel, p: gait.GaitParams, st: gait.GaitStruct
     seg = dcm.segment_index(plan.t, times)
     support = jnp.asarray(gait.support_of_segments(st))[seg]
     stance = jnp.asarray(gait.stance_of_segments(st))[seg]
-    cop_ref = _interp(times, plan.t, plan.P)
+    cop_ref = dcm.linear_between(plan.t, plan.P, times)
     z0 = cop_ref[:, 2]
     f = model.mass * (c.xdd + jnp.array([0.0, 0.0, gait.GRAVITY]))  # eq. (5): m (x_ddot - g)
     cop = cop_on_contact_plane(c.x, f, cam_rate, z0, cop_ref)
     # the whole-body motion in the full model's MuJoCo layout
-    return DenseMotion(times, q, qd, qdd, support, c.x, c.xdd, cop_ref, _interp(times, plan.t, plan.E), cop, cam,
-                       cam_rate, res, ok, stance)
+    ecmp_ref = dcm.linear_between(plan.t, plan.E, times)
+    return DenseMotion(times, q, qd, qdd, support, c.x, c.xdd, cop_ref, ecmp_ref, cop, cam, cam_rate, res, ok, stance)
 
 
 class MotionDynamics(NamedTuple):

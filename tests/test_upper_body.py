@@ -100,15 +100,18 @@ def test_in_flight_the_motion_needs_no_external_wrench_by_mj_inverse(run_motion,
     assert np.abs(held[:, 3:]).max() > 10.0
 
 
-def test_in_contact_the_cam_follows_line_22s_reference_and_the_base_returns(run_motion, talos):
+def test_in_contact_the_cam_follows_line_22s_reference_within_what_the_contact_supplies(run_motion, talos):
     """In contact the vertical CAM (MuJoCo C's) is zero to 1e-10, where the
-    upper body held leaves the legs' yaw momentum; x and y follow line 22's
-    reference (the legs' CAM with Section III's upper body) as a weighted
-    task: within 0.25 kg m^2/s before the first take-off, and after a
-    touch-down the flight's difference (kg m^2/s) returns within the
-    stance. The momentum that turns the base back upright is the rest: the
-    base that the flights pitched ends upright. The CAM rate is the
-    derivative of the CAM along the samples (central differences)."""
+    upper body held leaves the legs' yaw momentum. x and y follow line 22's
+    reference (the legs' CAM with Section III's upper body) where the
+    contact can supply its rate: within 0.05 kg m^2/s while the held upper
+    body's CoP stays within ``cop_radius`` of the desired one. Where it
+    cannot (the force vanishes at take-off and touch-down) the upper body
+    holds the rest: the CoP of eq. (6) stays within 6 cm of the desired CoP
+    at every loaded sample, where the upper body held puts it metres away.
+    After a touch-down the flight's difference returns within the stance,
+    and the base that the flights pitched turns back upright. The CAM rate
+    is the derivative of the CAM along the samples (central differences)."""
     r = run_motion
     ms, mm, mf = r["ms"], r["mm"], r["mf"]
     t = np.asarray(r["times"])
@@ -118,13 +121,16 @@ def test_in_contact_the_cam_follows_line_22s_reference_and_the_base_returns(run_
     contact = np.ones(t.size, bool)
     contact[np.concatenate(flights)] = False
     assert np.abs(L[:, 2]).max() < 1e-10 and np.abs(np.asarray(mf.cam)[contact, 2]).max() > 0.3
+    loaded = contact & (talos.mass * (np.asarray(mm.com_acc)[:, 2] + gait.GRAVITY) > 1e-3)
+    cop_err = lambda m: np.linalg.norm(np.asarray(m.cop)[:, :2] - np.asarray(m.cop_ref)[:, :2], axis=1)  # noqa: E731
+    assert cop_err(mm)[loaded].max() < 0.06 and cop_err(mf)[loaded].max() > 1.0, (cop_err(mm)[loaded].max(),)
     gap = np.linalg.norm(L[:, :2] - np.asarray(ms.cam_fixed)[:, :2], axis=1)
-    before = t < t[flights[0][0]]
-    assert gap[before].max() < 0.25, gap[before].max()
+    inside = np.arange(np.argmax(cop_err(mf) > ub.UpperBodySettings().cop_radius))  # the held CoP in the disc
+    assert inside.size > t.size // 8 and gap[inside].max() < 0.05, gap[inside].max()
     after = np.arange(flights[0][-1] + 1, flights[1][0])  # the stance between the flights
-    assert gap[after[0]] > 2.0 and gap[after].min() < 0.1 * gap[after[0]], (gap[after[0]], gap[after].min())
+    assert gap[after].max() > 2.0 and gap[after].min() < 0.2 * gap[after].max(), (gap[after].max(), gap[after].min())
     pitch = np.asarray(euler_of(jax.vmap(quat_to_mat)(mm.qpos[:, 3:7])))[:, 1]
-    assert np.abs(pitch).max() > np.radians(0.5) and abs(pitch[-1]) < np.radians(0.05), np.degrees(pitch[[0, -1]])
+    assert np.abs(pitch).max() > np.radians(1.0) and abs(pitch[-1]) < 0.25 * np.abs(pitch).max(), np.degrees(pitch[-1])
     # the rates: central differences within each segment (the rates jump at the phase changes)
     seg = np.asarray(dcm.segment_index(r["cp"].plan.t, r["times"]))
     i = np.flatnonzero((seg[:-2] == seg[1:-1]) & (seg[2:] == seg[1:-1])) + 1
@@ -184,7 +190,7 @@ def test_vmap_equals_loop_and_new_settings_do_not_recompile(run_motion):
 
 
 @pytest.mark.parametrize("field,value", [("base_weight", 0.0), ("kp", -1.0), ("cam_gain", float("nan")),
-                                         ("kd", np.ones(2)), ("cam_weight", -0.1)])
+                                         ("kd", np.ones(2)), ("cop_weight", 0.0), ("cop_radius", -0.1)])
 def test_bad_settings_are_refused_with_the_field_named(field, value):
     with pytest.raises(ValueError, match=f"UpperBodySettings.{field}"):
         ub.check_settings(ub.UpperBodySettings()._replace(**{field: value}))
