@@ -182,6 +182,7 @@ def test_gradients_against_finite_differences_and_kkt(diff):
     solver = ADMM(diff=diff, unroll_iters=3000)
     s = ADMMSettings(eps_abs=1e-12, eps_rel=1e-12, max_iter=100000)
 
+    @jax.jit  # one compile per mode
     def loss_t(t):
         x = solver.run(_along(qp, d, t), s).x
         return jnp.dot(w, x) + 0.1 * jnp.sum(x**2)

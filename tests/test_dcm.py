@@ -153,6 +153,7 @@ def test_eq7_both_ways():
 def test_gradients_match_finite_differences():
     base = _params()
 
+    @jax.jit  # one compile per mode (op by op, each of check_grads' evaluations ran ~500 ops)
     def scalar(t_ss, L):
         p = dataclasses.replace(base, t_ss=t_ss, step_length=jnp.full(ST.n_steps, 1.0) * L)
         plan = D.plan_dcm(p, ST)

@@ -127,6 +127,7 @@ def test_ik_solution_derivatives_forward_and_reverse(talos, setup):
     spec, q_nom, targets, _ = setup
     w = jnp.asarray(np.random.default_rng(5).normal(size=talos.nq))
 
+    @jax.jit  # one compile per mode; run op by op, check_grads' evaluations each traced the solve anew
     def f(com, sole):
         t = targets._replace(com=com, sole_pos=targets.sole_pos.at[0].set(sole))
         return jnp.dot(w, ik.whole_body_ik(talos.kin, spec, q_nom, t, ik.IKSettings(tol=1e-13)).q)
