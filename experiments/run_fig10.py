@@ -151,20 +151,24 @@ def main(argv=None) -> int:
     from jaxcam.maps import METHOD_STYLE
     from jaxcam.plots import _save  # sets the Agg backend
 
-    fig, axes = plt.subplots(2, 1, figsize=(8, 5), sharex=True)
-    for ax, i, name in ((axes[0], 1, "pitch"), (axes[1], 0, "roll")):
-        for a, b in flight_spans(d0["t"], d0["support"]):
-            ax.axvspan(a, b, color="0.85", lw=0)
-        for method in METHODS:
-            col, _ = METHOD_STYLE.get(method, ("C1", "-"))
-            base = planned[method][:, i] - planned[method][0, i]
-            ax.plot(t, np.degrees(base), color=col, lw=1.8, label=f"{method}, planned")
-            ax.plot(t, np.degrees(base + curves[method][:, i]), color=col, lw=0.8, ls=":", label=f"{method}, MJX")
-        ax.set_ylabel(f"base {name} [deg]")
-    axes[0].legend(fontsize=8, loc="upper left", ncol=2)
-    axes[1].set_xlabel("t [s] (grey: flight)")
-    axes[0].set_title(f"{Path(args.gait).name}: the base's attitude, planned ({args.upper_body} upper body) "
-                      "and MJX (Fig. 10)", fontsize=9)
+    # left: the plan (its own scale, about a degree); right: MJX (tens of degrees where it falls)
+    fig, axes = plt.subplots(2, 2, figsize=(12, 5), sharex=True)
+    for row, i, name in ((0, 1, "pitch"), (1, 0, "roll")):
+        for col_i, ax in enumerate(axes[row]):
+            for a, b in flight_spans(d0["t"], d0["support"]):
+                ax.axvspan(a, b, color="0.85", lw=0)
+            for method in METHODS:
+                col, ls = METHOD_STYLE.get(method, ("C1", "-"))
+                base = planned[method][:, i] - planned[method][0, i]
+                y = base if col_i == 0 else base + curves[method][:, i]
+                ax.plot(t, np.degrees(y), color=col, ls=ls, lw=1.5, label=method)
+            ax.set_ylabel(f"base {name} [deg]")
+    axes[0, 0].legend(fontsize=8, loc="upper left")
+    for ax in axes[1]:
+        ax.set_xlabel("t [s] (grey: flight)")
+    axes[0, 0].set_title(f"planned ({args.upper_body} upper body)", fontsize=9)
+    axes[0, 1].set_title("MJX (up to a fall)", fontsize=9)
+    fig.suptitle(f"{Path(args.gait).name}: the base's attitude (Fig. 10)", fontsize=10)
     paths = _save(fig, out, "base_pitch")
     print("wrote", out / "summary.json", *paths)
     return 0
