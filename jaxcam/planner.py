@@ -290,6 +290,36 @@ def _task_jacobian(model: PlannerModel, J_com, J_base, J_sites, rate: bool = Fal
     return jnp.concatenate(rows + [jnp.asarray(sel, J_com.dtype)])
 
 
+class TaskJacobians(NamedTuple):
+    """The square task Jacobian and the CMM's angular rows at one configuration,
+    with the frames their rates are taken from (:func:`task_jacobians_at`)."""
+
+    fr: kin.Frames
+    comp: kin.Composite
+    J: jax.Array  # (k, nv), the row order of the module docstring
+    J_inv: jax.Array  # (nv, k)
+    A_l: jax.Array  # (3, nv)
+
+
+def task_jacobians_at(model: PlannerModel, q: jax.Array) -> TaskJacobians:
+    """J, J^-1 (by blocks where ``model.blocks`` says) and A_l at q."""
+    tree, spec = model.tree, model.spec
+    fr = kin.forward_kinematics(tree, q)
+    comp = kin.composite_inertias(tree, fr)
+    _, (J_com, J_base, J_sites, A_G) = task_jacobians_from_frames(tree, fr, comp, spec.sole_sites, spec.base_body)
+    J = _task_jacobian(model, J_com, J_base, J_sites)
+    return TaskJacobians(fr, comp, J, block_inverse(model.blocks, J), A_G[3:])
+
+
+def task_jacobian_rates_at(model: PlannerModel, at: TaskJacobians, qd: jax.Array) -> tuple[jax.Array, jax.Array]:
+    """(J_dot, A_l_dot) along q_dot at :func:`task_jacobians_at`'s configuration,
+    in closed form (:func:`jaxcam.centroidal.task_jacobian_rates`)."""
+    spec = model.spec
+    J_com_d, J_base_d, J_sites_d, A_G_dot = task_jacobian_rates(model.tree, at.fr, at.comp, qd, spec.sole_sites,
+                                                                spec.base_body)
+    return _task_jacobian(model, J_com_d, J_base_d, J_sites_d, rate=True), A_G_dot[3:]
+
+
 def compute_ik_with_cmm(model: PlannerModel, tp: TaskPoint, q0: jax.Array,
                         ik_settings: ik.IKSettings | None = None) -> WaypointDynamics:
     """Eq. (17): IK to q (warm start q0), then :func:`rates_and_cmm` at q."""
@@ -306,17 +336,12 @@ def rates_and_cmm(model: PlannerModel, tp: TaskPoint, res: ik.IKResult) -> Waypo
     (:func:`jaxcam.centroidal.task_terms` in two halves; a third of the cost
     of linearising them); J^-1 is formed once and serves both rates and the
     swing QP."""
-    tree, spec, q = model.tree, model.spec, res.q
-    fr = kin.forward_kinematics(tree, q)
-    comp = kin.composite_inertias(tree, fr)
-    _, (J_com, J_base, J_sites, A_G) = task_jacobians_from_frames(tree, fr, comp, spec.sole_sites, spec.base_body)
-    J = _task_jacobian(model, J_com, J_base, J_sites)
-    J_inv = block_inverse(model.blocks, J)
+    q = res.q
+    at = task_jacobians_at(model, q)
+    J, J_inv, A_l = at.J, at.J_inv, at.A_l
     qd = J_inv @ tp.xd  # J square (18 + n_f rows): J# = J^-1
-    J_com_d, J_base_d, J_sites_d, A_G_dot = task_jacobian_rates(tree, fr, comp, qd, spec.sole_sites, spec.base_body)
-    J_dot = _task_jacobian(model, J_com_d, J_base_d, J_sites_d, rate=True)
+    J_dot, A_l_dot = task_jacobian_rates_at(model, at, qd)
     qdd = J_inv @ (tp.xdd - J_dot @ qd)
-    A_l, A_l_dot = A_G[3:], A_G_dot[3:]
     return WaypointDynamics(
         q=q, qd=qd, qdd=qdd, A_l=A_l, A_l_dot=A_l_dot, J=J, J_dot=J_dot, J_inv=J_inv,
         cam=A_l @ qd, cam_rate=A_l @ qdd + A_l_dot @ qd, ik_residual=res.residual_norm, ik_converged=res.converged,

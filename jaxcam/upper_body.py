@@ -55,11 +55,9 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from jaxcam import dcm, gait, kinematics as kin, planner
-from jaxcam.centroidal import task_jacobian_rates, task_jacobians_from_frames
+from jaxcam import dcm, gait, planner
 from jaxcam.rotations import so3_exp, so3_log
 from jaxcam.solvers import ik
-from jaxcam.solvers.block_inverse import block_inverse
 
 
 class UpperBodySettings(NamedTuple):
@@ -124,11 +122,6 @@ def nearest_weighted(D, d, C, c, w_c, x_ref, w_inv):
     return x_free + HD @ jnp.linalg.solve(D @ HD, d - D @ x_free)
 
 
-def xy_only(L):
-    """Line 22's vertical reference CAM: zero."""
-    return L.at[..., 2].set(0.0)
-
-
 def contact_rate(rate_xy, x, f, p_ref, radius):
     """The x-y CAM rate nearest ``rate_xy`` that puts the CoP of eq. (6) within
     ``radius`` of the desired CoP ``p_ref`` (3,), for the CoM x and the contact
@@ -190,12 +183,8 @@ def momentum_motion(um: planner.PlannerModel, s: UpperBodySettings, p: gait.Gait
         q0 = planner.predict_configuration(um, q_prev, qd_prev, qdd_prev, dt, jerk)
         settings = None if alive is None else ik.IKSettings(max_iter=jnp.where(ok, cap, 0))
         res = ik.whole_body_ik(um.tree, um.spec, q0, targets, settings, um.blocks)
-        fr = kin.forward_kinematics(um.tree, res.q)
-        comp = kin.composite_inertias(um.tree, fr)
-        _, (J_com, J_base, J_sites, A_G) = task_jacobians_from_frames(um.tree, fr, comp, um.spec.sole_sites,
-                                                                      um.spec.base_body)
-        J_inv = block_inverse(um.blocks, planner._task_jacobian(um, J_com, J_base, J_sites))
-        A_l = A_G[3:]
+        at = planner.task_jacobians_at(um, res.q)
+        J_inv, A_l = at.J_inv, at.A_l
         M = A_l @ J_inv  # (3, k): the CAM per unit task velocity
         B = M[:, rows]
         xd0, xdd0 = tp.xd.at[rows].set(0.0), tp.xdd.at[rows].set(0.0)
@@ -208,10 +197,7 @@ def momentum_motion(um: planner.PlannerModel, s: UpperBodySettings, p: gait.Gait
         L = L_0 + B @ ud
         # acceleration level; J_dot, A_l_dot are linear in q_dot, so those at the motion's
         # q_dot also differentiate l_fix (of q_dot_fix) along it
-        J_com_d, J_base_d, J_sites_d, A_G_d = task_jacobian_rates(um.tree, fr, comp, qd, um.spec.sole_sites,
-                                                                  um.spec.base_body)
-        J_dot = planner._task_jacobian(um, J_com_d, J_base_d, J_sites_d, rate=True)
-        A_l_dot = A_G_d[3:]
+        J_dot, A_l_dot = planner.task_jacobian_rates_at(um, at, qd)
         qd_fix = J_inv @ xd0.at[rows].set(ud_nom)
         Ld_fix = M @ (xdd0.at[rows].set(udd_nom) - J_dot @ qd_fix) + A_l_dot @ qd_fix
         Ld_0 = M @ (xdd0 - J_dot @ qd) + A_l_dot @ qd

@@ -168,7 +168,7 @@ def test_vmap_equals_loop_and_new_settings_do_not_recompile(run_motion):
     """Batched equals looped (two step lengths); new values of the traced
     settings reuse the compiled program and change the motion."""
     r = run_motion
-    um, fixed = r["moving"].upper.model, r["fixed"]
+    um = r["moving"].upper.model
     ps = [run_params(0.2), run_params(0.16)]
     plans = [jax.jit(lambda p: dcm.plan_dcm(p, RUN))(p) for p in ps]
     Ws = [planner.default_swing_waypoints(p, RUN) for p in ps]
@@ -186,7 +186,6 @@ def test_vmap_equals_loop_and_new_settings_do_not_recompile(run_motion):
     other = f(s._replace(base_weight=5.0, kp=50.0), ps[0], plans[0], Ws[0])
     assert f._cache_size() == n0
     assert np.abs(np.asarray(other.q) - np.asarray(r["motion"](s, ps[0], plans[0], Ws[0]).q)).max() > 1e-3
-    del fixed
 
 
 @pytest.mark.parametrize("field,value", [("base_weight", 0.0), ("kp", -1.0), ("cam_gain", float("nan")),
