@@ -76,20 +76,19 @@ FORCE_FLOOR = 0.01
 f_z vanishes (a touch-down sample): there its rate target is zero anyway."""
 
 
-SETTING_RANGES = {"base_weight": (0.0, np.inf), "kp": (0.0, np.inf), "kd": (0.0, np.inf), "cam_gain": (0.0, np.inf),
-                  "cop_weight": (0.0, np.inf), "cop_radius": (0.0, np.inf)}
+POSITIVE = ("base_weight", "kd", "cop_weight")
+"""The settings that must be > 0 (the weights, and kd, which the base's return
+rate kp / kd divides by); the others must be >= 0."""
 
 
 def check_settings(s: UpperBodySettings) -> UpperBodySettings:
-    """``s`` if every field is a finite number in its range (the weights > 0, the gains >= 0), else
+    """``s`` if every field is a finite number in its range (:data:`POSITIVE`), else
     ValueError naming the field, its value and the range (the API boundary; inside jit the values are traced)."""
-    for name, (lo, hi) in SETTING_RANGES.items():
+    for name in UpperBodySettings._fields:
         v = np.asarray(getattr(s, name), dtype=float)
-        strict = name.endswith("_weight")
-        bad = (v.shape != ()) or not np.isfinite(v) or v < lo or (strict and v <= lo) or v >= hi
-        if bad:
-            rng = f"> {lo}" if strict else f">= {lo}"
-            raise ValueError(f"UpperBodySettings.{name} = {v!r}: must be a finite number {rng}")
+        strict = name in POSITIVE
+        if v.shape != () or not np.isfinite(v) or v < 0.0 or (strict and v == 0.0):
+            raise ValueError(f"UpperBodySettings.{name} = {v!r}: must be a finite number {'> 0' if strict else '>= 0'}")
     return s
 
 
@@ -207,7 +206,7 @@ def momentum_motion(um: planner.PlannerModel, s: UpperBodySettings, p: gait.Gait
         f = um.mass * (c.xdd[i] + jnp.array([0.0, 0.0, gait.GRAVITY]))  # eq. (5)
         gain = s.cam_gain * jnp.maximum(f[2], 0.0) / (um.mass * gait.GRAVITY)
         # the CAM goal: the legs' plus the base turning back upright at kp / kd
-        L_goal = L_fix[:2] - s.kp / jnp.maximum(s.kd, 1e-9) * (B[:2, :3] @ e[:3])
+        L_goal = L_fix[:2] - s.kp / s.kd * (B[:2, :3] @ e[:3])
         Ld_xy = contact_rate(Ld_fix[:2] + gain * (L_goal - L[:2]), c.x[i], f, cop_ref[i], s.cop_radius)
         w_cop = s.cop_weight / jnp.maximum(f[2], FORCE_FLOOR * um.mass * gait.GRAVITY) ** 2
         udd = jnp.where(fl, nearest(B, -Ld_0, udd_ref, w_inv),

@@ -189,7 +189,7 @@ def test_vmap_equals_loop_and_new_settings_do_not_recompile(run_motion):
 
 
 @pytest.mark.parametrize("field,value", [("base_weight", 0.0), ("kp", -1.0), ("cam_gain", float("nan")),
-                                         ("kd", np.ones(2)), ("cop_weight", 0.0), ("cop_radius", -0.1)])
+                                         ("kd", np.ones(2)), ("kd", 0.0), ("cop_weight", 0.0), ("cop_radius", -0.1)])
 def test_bad_settings_are_refused_with_the_field_named(field, value):
     with pytest.raises(ValueError, match=f"UpperBodySettings.{field}"):
         ub.check_settings(ub.UpperBodySettings()._replace(**{field: value}))
